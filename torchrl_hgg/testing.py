@@ -81,14 +81,15 @@ class PointGoalEnv(GoalEnv):
         super().reset(seed=seed)
         self.position = self.start + self.np_random.uniform(-self.spread, self.spread, 2)
         self.goal = self.goal_center + self.np_random.uniform(-self.spread, self.spread, 2)
-        return self._obs(), {"is_success": 0.0}
+        # numpy scalars: the TorchRL info reader reads `.dtype` from each value.
+        return self._obs(), {"is_success": np.float32(0.0)}
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         self.position = np.clip(self.position + self.step_size * action, -1.0, 1.0)
         obs = self._obs()
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}))
-        return obs, reward, False, False, {"is_success": float(reward == 0.0)}
+        return obs, reward, False, False, {"is_success": np.float32(reward == 0.0)}
 
 
 if POINT_GOAL_ID not in gym.registry:
