@@ -1,0 +1,16 @@
+"""The paper's task distributions as gymnasium and TorchRL environments."""
+
+from torchrl_hgg.envs.make import make_goal_env, make_reward_fn
+from torchrl_hgg.envs.tasks import DISTRIBUTIONS, TASKS, env_id, make_env, register_tasks
+
+register_tasks()
+
+__all__ = [
+    "DISTRIBUTIONS",
+    "TASKS",
+    "env_id",
+    "make_env",
+    "make_goal_env",
+    "make_reward_fn",
+    "register_tasks",
+]
