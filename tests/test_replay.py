@@ -1,0 +1,340 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_hgg.replay import (
+    GoalKind,
+    HERSampler,
+    HERStrategy,
+    Prioritization,
+    TrajectoryEnergy,
+    TrajectoryReplayBuffer,
+)
+from torchrl_hgg.testing import make_point_env, point_reward_fn
+
+T = 6
+
+
+def tagged_episodes(first_id: int, num: int, horizon: int = T) -> TensorDict:
+    """Episodes whose achieved goal at step t of episode e is (e, t, 0); desired goal (e, -1, 1)."""
+    ids = torch.arange(first_id, first_id + num, dtype=torch.float32)
+    steps = torch.arange(horizon + 1, dtype=torch.float32)
+    ag = torch.stack([ids[:, None].expand(num, horizon + 1), steps.expand(num, horizon + 1)], -1)
+    ag = torch.cat([ag, torch.zeros(num, horizon + 1, 1)], -1)
+    desired = torch.stack(
+        [ids[:, None].expand(num, horizon), -torch.ones(num, horizon), torch.ones(num, horizon)],
+        -1,
+    )
+    return TensorDict(
+        {
+            "observation": ag[:, :-1, :2].clone(),
+            "achieved_goal": ag[:, :-1].clone(),
+            "desired_goal": desired,
+            "action": torch.zeros(num, horizon, 2),
+            "next": {
+                "observation": ag[:, 1:, :2].clone(),
+                "achieved_goal": ag[:, 1:].clone(),
+                "desired_goal": desired.clone(),
+                "reward": -torch.ones(num, horizon, 1),
+            },
+        },
+        batch_size=[num, horizon],
+    )
+
+
+class CountingReward:
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, achieved_goal, desired_goal):
+        self.calls += 1
+        return -(achieved_goal != desired_goal).any(-1).float()
+
+
+def make_buffer(capacity=20, batch_size=512, seed=0, reward_fn=None, **sampler_kwargs):
+    sampler = HERSampler(reward_fn or CountingReward(), **sampler_kwargs)
+    buffer = TrajectoryReplayBuffer(sampler=sampler, capacity=capacity, batch_size=batch_size)
+    buffer.set_rng(torch.Generator().manual_seed(seed))
+    return buffer
+
+
+def check_goals(batch, horizon=T, strategy="future"):
+    """Relabelled goals come from the same episode and strictly later steps; returns the mask."""
+    episode, step = batch["achieved_goal"][:, 0], batch["achieved_goal"][:, 1]
+    goal = batch["desired_goal"]
+    relabelled = goal[:, 2] == 0
+    assert torch.equal(goal[:, 0], episode)  # never another trajectory
+    assert torch.equal(batch["next", "desired_goal"], goal)
+    goal_step = goal[relabelled, 1]
+    assert (goal_step > step[relabelled]).all()  # never ag_t itself, never the past
+    assert (goal_step <= horizon).all()
+    if strategy == "final":
+        assert (goal_step == horizon).all()
+    # the stored row and step are the ones reported in "index"
+    assert torch.equal(batch["index"][:, 1].float(), step)
+    return relabelled
+
+
+def test_future_goals_same_trajectory_and_later_steps():
+    buffer = make_buffer()
+    buffer.extend(tagged_episodes(0, 10))
+    batch = buffer.sample(4000)
+    relabelled = check_goals(batch)
+    # every future step is reachable, with equal probability: from t = 0, t' is uniform on 1..T
+    step, goal_step = batch["achieved_goal"][:, 1], batch["desired_goal"][:, 1]
+    from_start = goal_step[relabelled & (step == 0)]
+    counts = torch.bincount(from_start.long(), minlength=T + 1)[1:]
+    assert (counts > 0).all()
+    expected = from_start.numel() / T
+    chi2 = ((counts - expected) ** 2 / expected).sum()
+    assert chi2 < 25  # 5 dof: p ~ 1e-4
+    # from the last step the only future goal is the final one
+    assert (goal_step[relabelled & (step == T - 1)] == T).all()
+
+
+@pytest.mark.parametrize("her_ratio", [0.0, 0.3, 0.8, 1.0])
+def test_relabelled_fraction(her_ratio):
+    buffer = make_buffer(her_ratio=her_ratio)
+    buffer.extend(tagged_episodes(0, 10))
+    relabelled = check_goals(buffer.sample(20000))
+    assert abs(relabelled.float().mean().item() - her_ratio) < 0.015
+
+
+def test_rewards_match_one_reward_fn_call():
+    reward_fn = CountingReward()
+    buffer = make_buffer(reward_fn=reward_fn)
+    buffer.extend(tagged_episodes(0, 10))
+    batch = buffer.sample()
+    assert reward_fn.calls == 1
+    expected = reward_fn(batch["next", "achieved_goal"], batch["desired_goal"])
+    assert batch["next", "reward"].shape == (512, 1)
+    assert torch.equal(batch["next", "reward"].squeeze(-1), expected)
+    # a goal reached right at the next step is a success
+    hit = batch["desired_goal"][:, 1] == batch["achieved_goal"][:, 1] + 1
+    assert hit.any() and (batch["next", "reward"].squeeze(-1)[hit] == 0).all()
+
+
+def test_final_strategy_uses_last_achieved_goal():
+    buffer = make_buffer(strategy="final", her_ratio=1.0)
+    buffer.extend(tagged_episodes(0, 10))
+    relabelled = check_goals(buffer.sample(), strategy="final")
+    assert relabelled.all()
+
+
+def test_fifo_wraparound_with_batched_extend():
+    buffer = make_buffer(capacity=5)
+    assert buffer.extend(tagged_episodes(0, 3)).tolist() == [0, 1, 2]
+    assert buffer.extend(tagged_episodes(3, 3)).tolist() == [3, 4, 0]  # full buffer, wraps
+    stored = buffer.storage[:]["achieved_goal"][:, 0, 0].tolist()
+    assert stored == [5, 1, 2, 3, 4]
+    buffer.extend(tagged_episodes(6, 7))  # more episodes than capacity in one batch
+    stored = sorted(buffer.storage[:]["achieved_goal"][:, 0, 0].tolist())
+    assert stored == [8, 9, 10, 11, 12] and len(buffer) == 5
+    batch = buffer.sample(2000)
+    check_goals(batch)
+    assert set(batch["achieved_goal"][:, 0].long().tolist()) == {8, 9, 10, 11, 12}
+
+
+def test_single_episode_add_and_extend():
+    buffer = make_buffer(capacity=3)
+    episodes = tagged_episodes(0, 4)
+    assert buffer.add(episodes[0]) == 0
+    assert buffer.extend(episodes[1]).tolist() == [1]
+    assert len(buffer) == 2
+    check_goals(buffer.sample())
+    with pytest.raises(ValueError, match="T=6"):
+        buffer.extend(tagged_episodes(0, 2, horizon=T + 1))
+
+
+def test_relabel_covers_each_transition_once():
+    sampler = HERSampler(CountingReward(), her_ratio=0.5)
+    sampler._rng = torch.Generator().manual_seed(0)
+    out = sampler.relabel(tagged_episodes(0, 40))
+    assert out.batch_size == (40 * T,)
+    pairs = out["achieved_goal"][:, :2]
+    assert torch.unique(pairs, dim=0).shape[0] == 40 * T
+    relabelled = check_goals(out.set("index", torch.stack([pairs[:, 0], pairs[:, 1]], -1).long()))
+    assert abs(relabelled.float().mean().item() - 0.5) < 0.05
+
+
+def test_real_rollout_rewards_consistent():
+    env = make_point_env(num_envs=3, seed=0)
+    episodes = env.rollout(20, break_when_any_done=False)
+    buffer = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn(), her_ratio=0.0))
+    buffer.extend(episodes)
+    batch = buffer.sample(64)
+    row, step = batch["index"].unbind(-1)
+    assert torch.equal(batch["next", "reward"], episodes["next", "reward"][row, step])
+    assert torch.equal(batch["observation"], episodes["observation"][row, step])
+
+
+def energy_by_loop(ag, kind="position", height_index=2, clip=0.5, dt=0.04, g=9.81, m=1.0):
+    """The formula of TrajectoryEnergy, one step at a time, for one trajectory ag_0..ag_T."""
+    horizon = len(ag) - 1
+    energies = []
+    for t in range(horizon):
+        e = 0.0
+        if kind in ("position", "pose"):
+            pos, nxt = (
+                ag[t][:3] if kind == "pose" else ag[t],
+                ag[t + 1][:3] if kind == "pose" else ag[t + 1],
+            )
+            e += g * m * (float(pos[height_index]) - float(ag[0][height_index]))
+            e += (
+                0.5
+                * m
+                * sum(((float(b) - float(a)) / dt) ** 2 for a, b in zip(pos, nxt, strict=True))
+            )
+        if kind in ("quaternion", "pose"):
+            q, nq = (ag[t][3:], ag[t + 1][3:]) if kind == "pose" else (ag[t], ag[t + 1])
+            for a, b in zip(euler(q), euler(nq), strict=True):
+                d = (b - a + math.pi) % (2 * math.pi) - math.pi
+                e += 0.5 * (d / dt) ** 2
+        energies.append(e)
+    return sum(min(max(energies[t] - energies[t - 1], 0.0), clip) for t in range(1, horizon))
+
+
+def euler(q):
+    w, x, y, z = (float(v) for v in q)
+    return (
+        math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+        math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+        math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+    )
+
+
+@pytest.mark.parametrize("kind", ["position", "quaternion", "pose"])
+def test_energy_matches_loop(kind):
+    gen = torch.Generator().manual_seed(1)
+    dim = {"position": 3, "quaternion": 4, "pose": 7}[kind]
+    ag = torch.cumsum(0.01 * torch.randn(3, 9, dim, generator=gen), 1)
+    if kind != "position":
+        quat = ag[..., -4:] + torch.tensor([1.0, 0.0, 0.0, 0.0])
+        ag[..., -4:] = quat / quat.norm(dim=-1, keepdim=True)
+    energy_fn = TrajectoryEnergy(goal_kind=kind, clip_energy=2.5)
+    energy = energy_fn(ag[:, :-1], ag[:, 1:])
+    expected = torch.tensor([energy_by_loop(a, kind, clip=2.5) for a in ag])
+    assert energy.shape == (3,)
+    torch.testing.assert_close(energy, expected, rtol=1e-4, atol=1e-6)
+    assert (energy > 0).all()
+
+
+def test_energy_clipping_and_potential():
+    ag = torch.zeros(1, 4, 3)
+    ag[0, 2:, 2] = 0.1  # lifted 10 cm at step 2: E = [0, 3.125, 0.981]
+    assert TrajectoryEnergy()(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(0.5)
+    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(3.125)
+    # a height of 2 (no potential) on 2-D goals
+    assert TrajectoryEnergy(height_index=None)(ag[:, :-1, :2], ag[:, 1:, :2]).item() == 0
+
+
+def moving_episodes(speeds, horizon=T):
+    """Episodes of 3-D goals moving at constant acceleration `speed` along x: energy grows with it."""
+    num = len(speeds)
+    episodes = tagged_episodes(0, num, horizon)
+    steps = torch.arange(horizon + 1, dtype=torch.float32)
+    x = torch.tensor(speeds, dtype=torch.float32)[:, None] * steps**2
+    ag = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x)], -1)
+    episodes["achieved_goal"] = ag[:, :-1]
+    episodes["next", "achieved_goal"] = ag[:, 1:]
+    episodes["observation"] = torch.arange(num, dtype=torch.float32)[:, None, None].expand(
+        num, horizon, 2
+    )
+    return episodes
+
+
+def test_energy_prioritised_frequencies():
+    speeds = [0.0, 1e-4, 2e-4, 4e-4]
+    energy_fn = TrajectoryEnergy(clip_energy=100.0)
+    episodes = moving_episodes(speeds)
+    energy = energy_fn(episodes["achieved_goal"], episodes["next", "achieved_goal"])
+    assert energy[0] == 0 and (energy[1:].diff() > 0).all()
+    buffer = make_buffer(prioritization="energy", energy_fn=energy_fn)
+    buffer.extend(episodes)
+    n = 20000
+    rows = buffer.sample(n)["index"][:, 0]
+    counts = torch.bincount(rows, minlength=4).double()
+    assert counts[0] == 0  # no energy, never drawn
+    expected = n * energy.double() / energy.sum()
+    chi2 = ((counts[1:] - expected[1:]) ** 2 / expected[1:]).sum()
+    assert chi2 < 20  # 2 dof: p ~ 5e-5
+
+
+def test_energy_computed_once_per_write_and_after_wrap():
+    calls = []
+
+    def energy_fn(ag, next_ag):
+        calls.append(ag.shape[0])
+        return ag[:, 0, 0] + 1.0  # energy = episode tag + 1
+
+    buffer = make_buffer(capacity=4, prioritization="energy", energy_fn=energy_fn)
+    buffer.extend(tagged_episodes(0, 3))
+    for _ in range(3):
+        buffer.sample(8)
+    assert calls == [3]
+    buffer.extend(tagged_episodes(3, 3))  # overwrites the rows of episodes 0 and 1
+    rows = buffer.sample(20000)["achieved_goal"][:, 0]
+    assert calls == [3, 3]
+    counts = torch.bincount(rows.long(), minlength=6)[2:].double()
+    expected = 20000 * torch.tensor([3.0, 4.0, 5.0, 6.0]) / 18
+    assert ((counts - expected) ** 2 / expected).sum() < 20
+
+
+def test_zero_energy_falls_back_to_uniform():
+    buffer = make_buffer(prioritization="energy", energy_fn=TrajectoryEnergy())
+    buffer.extend(moving_episodes([0.0, 0.0, 0.0, 0.0]))
+    rows = buffer.sample(8000)["index"][:, 0]
+    counts = torch.bincount(rows, minlength=4)
+    assert (counts > 1700).all()
+
+
+def test_options_accept_strings():
+    sampler = HERSampler(CountingReward(), strategy="final", prioritization="energy")
+    assert sampler.strategy is HERStrategy.FINAL
+    assert sampler.prioritization is Prioritization.ENERGY
+    assert isinstance(sampler.energy_fn, TrajectoryEnergy)
+    assert TrajectoryEnergy(goal_kind="pose").goal_kind is GoalKind.POSE
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: HERSampler(CountingReward(), her_ratio=1.5), "her_ratio"),
+        (lambda: HERSampler(CountingReward(), her_ratio=-0.1), "her_ratio"),
+        (lambda: HERSampler(CountingReward(), strategy="past"), "'past'"),
+        (lambda: HERSampler(CountingReward(), prioritization="rank"), "'rank'"),
+        (lambda: HERSampler(None), "reward_fn"),
+        (
+            lambda: TrajectoryReplayBuffer(sampler=HERSampler(CountingReward()), capacity=0),
+            "capacity",
+        ),
+        (
+            lambda: TrajectoryReplayBuffer(sampler=HERSampler(CountingReward()), batch_size=0),
+            "batch_size",
+        ),
+        (lambda: TrajectoryReplayBuffer(sampler="her"), "sampler"),
+        (lambda: TrajectoryEnergy(clip_energy=-1.0), "clip_energy"),
+        (lambda: TrajectoryEnergy(dt=0), "dt"),
+        (lambda: TrajectoryEnergy(goal_kind="euler"), "'euler'"),
+        (lambda: TrajectoryEnergy(height_index=-1), "height_index"),
+        (lambda: TrajectoryEnergy(goal_kind="pose", height_index=5), "height_index"),
+    ],
+)
+def test_bad_hyperparameters_raise(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_bad_sample_calls_raise():
+    buffer = make_buffer()
+    with pytest.raises(RuntimeError, match="empty"):
+        buffer.sample(4)
+    buffer.extend(tagged_episodes(0, 2))
+    with pytest.raises(ValueError, match="batch_size"):
+        buffer.sample(0)
+    with pytest.raises(ValueError, match="batch size"):
+        buffer.extend(tagged_episodes(0, 2).unsqueeze(0))
+    with pytest.raises(ValueError, match="do not fit"):
+        TrajectoryEnergy(goal_kind="quaternion")(torch.zeros(2, 3, 3), torch.zeros(2, 3, 3))

@@ -1,0 +1,545 @@
+"""Trajectory-major replay with hindsight relabelling and energy-based prioritisation.
+
+Whole episodes are stored as rows of a ``[capacity, T]`` tensordict, so "a later
+step of the same trajectory" is an index along the second dimension and can never
+leak into a neighbouring episode (or into another env's episode of the same
+batched rollout). :class:`HERSampler` draws ``(trajectory, step)`` pairs and the
+relabelled goals and rewards in a handful of vectorised tensor operations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import NestedKey, TensorDictBase, unravel_key
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers import Sampler, Storage
+
+RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class _Choice(str, Enum):
+    @classmethod
+    def parse(cls, value, name: str):
+        try:
+            return cls(value)
+        except ValueError:
+            allowed = ", ".join(repr(m.value) for m in cls)
+            raise ValueError(f"Unknown {name} {value!r}; allowed: {allowed}.") from None
+
+
+class HERStrategy(_Choice):
+    """Which achieved goal replaces the desired goal of a relabelled transition.
+
+    ``"future"``: the goal achieved after a uniformly drawn step ``t' in {t+1, ..., T}``
+    of the same trajectory (Andrychowicz et al. 2017, the HGG backbone);
+    ``"final"``: the last achieved goal of the trajectory.
+    """
+
+    FUTURE = "future"
+    FINAL = "final"
+
+
+class Prioritization(_Choice):
+    """How trajectories are drawn: ``"none"`` (uniformly over transitions) or
+    ``"energy"`` (proportionally to the trajectory energy, Zhao & Tresp 2018)."""
+
+    NONE = "none"
+    ENERGY = "energy"
+
+
+class GoalKind(_Choice):
+    """What the achieved goal is, for :class:`TrajectoryEnergy`.
+
+    ``"position"``: a Cartesian position (potential + linear kinetic energy);
+    ``"quaternion"``: an orientation ``(w, x, y, z)`` (rotational energy only);
+    ``"pose"``: a position followed by a quaternion (all three terms).
+    """
+
+    POSITION = "position"
+    QUATERNION = "quaternion"
+    POSE = "pose"
+
+
+def _check_fraction(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}.")
+    return float(value)
+
+
+def _check_positive(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"{name} must be a positive number, got {value!r}.")
+    return float(value)
+
+
+def _check_positive_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
+    return value
+
+
+def _quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
+    w, x, y, z = q.unbind(-1)
+    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
+    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return torch.stack([roll, pitch, yaw], -1)
+
+
+class TrajectoryEnergy:
+    """Energy of trajectories of achieved goals, for energy-based prioritisation.
+
+    Reference: Zhao & Tresp, "Energy-Based Hindsight Experience Prioritization",
+    CoRL 2018, with the constants of the HGG authors' code. With achieved goals
+    ``ag_0 .. ag_T`` of a ``T``-step trajectory, ``v_t = (ag_{t+1} - ag_t) / dt`` and
+    ``z_t`` the height coordinate of ``ag_t``, the energy at step ``t = 0 .. T-1`` is
+
+    ``E_t = gravity * mass * (z_t - z_0) + 0.5 * mass * ||v_t||^2 (+ 0.5 * ||omega_t||^2)``
+
+    and the trajectory energy is ``sum_{t=1}^{T-1} clip(E_t - E_{t-1}, 0, clip_energy)``:
+    only energy gains count, each capped so that a simulator glitch cannot dominate.
+    For orientation goals ``omega_t`` is the finite-difference rate of the Euler
+    angles of the quaternion ``(w, x, y, z)``; each angle difference is wrapped to
+    ``[-pi, pi)`` so that crossing the ``+-pi`` seam does not read as a full spin.
+
+    Args:
+        height_index (int, optional): index, within the position part of the goal,
+            of the height coordinate; ``None`` drops the potential term.
+            Defaults to ``2``.
+        goal_kind (GoalKind or str, optional): ``"position"``, ``"quaternion"`` or
+            ``"pose"`` (3 position coordinates then a quaternion).
+            Defaults to ``"position"``.
+        clip_energy (float, optional): cap of each step's energy gain; the authors
+            use ``0.5`` on Fetch and ``2.5`` on Hand tasks. Defaults to ``0.5``.
+        dt (float, optional): time between two steps. Defaults to ``0.04``.
+        gravity (float, optional): gravitational acceleration. Defaults to ``9.81``.
+        mass (float, optional): mass of the object. Defaults to ``1.0``.
+
+    Examples:
+        >>> import torch
+        >>> energy = TrajectoryEnergy()
+        >>> ag = torch.zeros(1, 4, 3)  # one 3-step trajectory: ag_0 .. ag_3
+        >>> ag[0, 2:, 2] = 0.1  # the object is lifted by 10 cm at step 2
+        >>> energy(ag[:, :-1], ag[:, 1:])  # E = [0, 3.125, 0.981]: gain 3.125 capped
+        tensor([0.5000])
+    """
+
+    def __init__(
+        self,
+        *,
+        height_index: int | None = 2,
+        goal_kind: GoalKind | str = GoalKind.POSITION,
+        clip_energy: float = 0.5,
+        dt: float = 0.04,
+        gravity: float = 9.81,
+        mass: float = 1.0,
+    ):
+        self.goal_kind = GoalKind.parse(goal_kind, "goal_kind")
+        if height_index is not None and (
+            isinstance(height_index, bool) or not isinstance(height_index, int) or height_index < 0
+        ):
+            raise ValueError(
+                f"height_index must be None or a non-negative integer, got {height_index!r}."
+            )
+        if self.goal_kind is GoalKind.POSE and height_index is not None and height_index > 2:
+            raise ValueError(
+                f"height_index must index the 3 position coordinates of a pose goal, got {height_index!r}."
+            )
+        self.height_index = None if self.goal_kind is GoalKind.QUATERNION else height_index
+        self.clip_energy = _check_positive("clip_energy", clip_energy)
+        self.dt = _check_positive("dt", dt)
+        self.gravity = _check_positive("gravity", gravity)
+        self.mass = _check_positive("mass", mass)
+
+    def __call__(
+        self, achieved_goal: torch.Tensor, next_achieved_goal: torch.Tensor
+    ) -> torch.Tensor:
+        """Energies of trajectories ``[..., T, D]`` (``ag_t`` and ``ag_{t+1}``) -> ``[...]``."""
+        if achieved_goal.shape != next_achieved_goal.shape or achieved_goal.ndim < 2:
+            raise ValueError(
+                "achieved_goal and next_achieved_goal must have the same shape [..., T, D], "
+                f"got {tuple(achieved_goal.shape)} and {tuple(next_achieved_goal.shape)}."
+            )
+        dim = achieved_goal.shape[-1]
+        needed = {GoalKind.POSITION: 1, GoalKind.QUATERNION: 4, GoalKind.POSE: 7}[self.goal_kind]
+        if dim < needed or (self.height_index is not None and self.height_index >= dim):
+            raise ValueError(
+                f"achieved goals of dimension {dim} do not fit goal_kind={self.goal_kind.value!r}"
+                f" with height_index={self.height_index!r}."
+            )
+        ag = achieved_goal.double()
+        next_ag = next_achieved_goal.double()
+        if self.goal_kind is GoalKind.QUATERNION:
+            position, next_position = None, None
+            quat, next_quat = ag, next_ag
+        elif self.goal_kind is GoalKind.POSE:
+            position, next_position = ag[..., :3], next_ag[..., :3]
+            quat, next_quat = ag[..., 3:7], next_ag[..., 3:7]
+        else:
+            position, next_position = ag, next_ag
+            quat = next_quat = None
+        energy = torch.zeros(ag.shape[:-1], dtype=ag.dtype, device=ag.device)
+        if position is not None:
+            velocity = (next_position - position) / self.dt
+            energy = energy + 0.5 * self.mass * velocity.square().sum(-1)
+            if self.height_index is not None:
+                height = position[..., self.height_index]
+                energy = energy + self.gravity * self.mass * (height - height[..., :1])
+        if quat is not None:
+            turn = _quaternion_to_euler(next_quat) - _quaternion_to_euler(quat)
+            turn = torch.remainder(turn + torch.pi, 2 * torch.pi) - torch.pi
+            energy = energy + 0.5 * (turn / self.dt).square().sum(-1)
+        gains = energy.diff(dim=-1).clamp(0.0, self.clip_energy)
+        return gains.sum(-1).to(achieved_goal.dtype)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(height_index={self.height_index}, goal_kind={self.goal_kind.value!r},"
+            f" clip_energy={self.clip_energy}, dt={self.dt}, gravity={self.gravity}, mass={self.mass})"
+        )
+
+
+class HERSampler(Sampler):
+    """Samples transitions of stored episodes and relabels their goals in hindsight.
+
+    Reference: Andrychowicz et al., "Hindsight Experience Replay", NeurIPS 2017;
+    the backbone of Ren et al., "Exploration via Hindsight Goal Generation",
+    NeurIPS 2019. Works on a storage whose items are whole episodes (a
+    ``[capacity, T]`` tensordict, see :class:`TrajectoryReplayBuffer`).
+
+    Each sample is a pair ``(trajectory, t)``: the trajectory is drawn uniformly
+    (or, with ``prioritization="energy"``, proportionally to its
+    :class:`TrajectoryEnergy`) among the stored ones and ``t`` uniformly in
+    ``0 .. T-1``. With probability ``her_ratio`` its desired goal is replaced by
+    the goal the same trajectory achieved at a later step:
+    ``("next", achieved_goal)`` at an index ``t''`` drawn uniformly in
+    ``t .. T-1`` (``"future"``; i.e. ``ag_{t'}`` with ``t' in t+1 .. T``, never the
+    current ``ag_t``), or at ``T-1`` (``"final"``). The reward
+    ``reward_fn(("next", achieved_goal), desired_goal)`` is recomputed for the
+    whole batch in one call.
+
+    The sampler returns the indices and, as sample info, the relabelled
+    ``desired_goal``, ``("next", desired_goal)`` and reward;
+    :class:`~torchrl.data.TensorDictReplayBuffer` writes that info over the
+    stored values in the sampled batch. Energies of new trajectories are computed
+    once, at the first sample after they were written.
+
+    Args:
+        reward_fn (callable): vectorised ``reward_fn(achieved_goal, desired_goal)``
+            over any leading shape (see :func:`torchrl_hgg.make_reward_fn`).
+
+    Keyword Args:
+        her_ratio (float, optional): probability of relabelling a transition.
+            Defaults to ``0.8``.
+        strategy (HERStrategy or str, optional): ``"future"`` or ``"final"``.
+            Defaults to ``"future"``.
+        prioritization (Prioritization or str, optional): ``"none"`` or
+            ``"energy"``. Defaults to ``"none"`` (the HGG authors' code turns
+            ``"energy"`` on for their "+EBP" runs).
+        energy_fn (TrajectoryEnergy, optional): energy of ``[N, T, D]`` achieved
+            goals, used when ``prioritization="energy"``. Defaults to
+            ``TrajectoryEnergy()`` (Fetch constants).
+        achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
+        desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
+        reward_key (NestedKey, optional): Defaults to ``("next", "reward")``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> reward_fn = lambda ag, g: -(ag - g).norm(dim=-1).gt(0.1).float()
+        >>> T = 5
+        >>> ag = torch.arange(T + 1.0).unsqueeze(-1)  # the goal achieved at step t is t
+        >>> episode = TensorDict(
+        ...     {"observation": torch.zeros(T, 1), "achieved_goal": ag[:-1],
+        ...      "desired_goal": torch.full((T, 1), -1.0), "action": torch.zeros(T, 1),
+        ...      "next": {"observation": torch.zeros(T, 1), "achieved_goal": ag[1:],
+        ...               "desired_goal": torch.full((T, 1), -1.0), "reward": -torch.ones(T, 1)}},
+        ...     batch_size=[T])
+        >>> buffer = TrajectoryReplayBuffer(
+        ...     sampler=HERSampler(reward_fn, her_ratio=1.0), capacity=10, batch_size=64)
+        >>> buffer.extend(episode)
+        tensor([0])
+        >>> batch = buffer.sample()
+        >>> step, goal = batch["index"][:, 1], batch["desired_goal"].squeeze(-1)
+        >>> bool((goal > step).all()), bool((goal <= T).all())
+        (True, True)
+        >>> bool((batch["next", "reward"].squeeze(-1) == -(goal != step + 1).float()).all())
+        True
+    """
+
+    def __init__(
+        self,
+        reward_fn: RewardFn,
+        *,
+        her_ratio: float = 0.8,
+        strategy: HERStrategy | str = HERStrategy.FUTURE,
+        prioritization: Prioritization | str = Prioritization.NONE,
+        energy_fn: TrajectoryEnergy | None = None,
+        achieved_goal_key: NestedKey = "achieved_goal",
+        desired_goal_key: NestedKey = "desired_goal",
+        reward_key: NestedKey = ("next", "reward"),
+    ):
+        if not callable(reward_fn):
+            raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
+        self.reward_fn = reward_fn
+        self.her_ratio = _check_fraction("her_ratio", her_ratio)
+        self.strategy = HERStrategy.parse(strategy, "strategy")
+        self.prioritization = Prioritization.parse(prioritization, "prioritization")
+        if energy_fn is not None and not callable(energy_fn):
+            raise ValueError(f"energy_fn must be callable, got {energy_fn!r}.")
+        if energy_fn is None and self.prioritization is Prioritization.ENERGY:
+            energy_fn = TrajectoryEnergy()
+        self.energy_fn = energy_fn
+        self.achieved_goal_key = unravel_key(achieved_goal_key)
+        self.next_achieved_goal_key = unravel_key(("next", achieved_goal_key))
+        self.desired_goal_key = unravel_key(desired_goal_key)
+        self.next_desired_goal_key = unravel_key(("next", desired_goal_key))
+        self.reward_key = unravel_key(reward_key)
+        self._energy: torch.Tensor | None = None
+        self._pending: list[torch.Tensor] = []
+
+    # Writes only record which rows changed: the energies are computed from the
+    # storage at the next sample, once per write, in one vectorised call.
+    def add(self, index: int) -> None:
+        self._pending.append(torch.as_tensor(index).reshape(-1))
+
+    def extend(self, index: torch.Tensor) -> None:
+        self._pending.append(torch.as_tensor(index).reshape(-1))
+
+    @staticmethod
+    def _leaf(storage: Storage, key: NestedKey) -> torch.Tensor:
+        # The whole [capacity, T] leaf: reading it directly avoids slicing every
+        # stored key on each minibatch; rows past len(storage) are never indexed.
+        return storage._storage.get(key)
+
+    def _check_storage(self, storage: Storage) -> int:
+        if len(storage) == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        if storage.ndim != 1 or storage._storage.batch_dims != 2:
+            raise RuntimeError(
+                "HERSampler needs a storage of whole episodes: ndim=1 with items of batch "
+                f"size [T] (see TrajectoryReplayBuffer), got ndim={storage.ndim} and stored "
+                f"batch size {tuple(storage._storage.batch_size)}."
+            )
+        return storage._storage.shape[1]
+
+    def _refresh_energy(self, storage: Storage, num_stored: int) -> torch.Tensor:
+        capacity = storage.max_size
+        ag = self._leaf(storage, self.achieved_goal_key)
+        if self._energy is None or self._energy.numel() != capacity:
+            self._energy = torch.zeros(capacity, dtype=torch.float64, device=ag.device)
+            self._pending = [torch.arange(num_stored)]
+        if self._pending:
+            rows = torch.cat(self._pending).unique().to(ag.device)
+            rows = rows[rows < num_stored]
+            next_ag = self._leaf(storage, self.next_achieved_goal_key)
+            self._energy[rows] = self.energy_fn(ag[rows], next_ag[rows]).double()
+            self._pending = []
+        return self._energy[:num_stored]
+
+    def _draw_trajectories(self, storage: Storage, num_stored: int, batch_size: int, device):
+        if self.prioritization is Prioritization.ENERGY:
+            energy = self._refresh_energy(storage, num_stored)
+            # With no energy anywhere (nothing moved yet), proportional sampling is
+            # undefined: fall back to uniform.
+            if energy.sum() > 0:
+                return torch.multinomial(energy, batch_size, replacement=True, generator=self._rng)
+        return torch.randint(num_stored, (batch_size,), generator=self._rng, device=device)
+
+    def _goal_steps(self, step: torch.Tensor, horizon: int) -> torch.Tensor:
+        if self.strategy is HERStrategy.FINAL:
+            return torch.full_like(step, horizon - 1)
+        offset = torch.rand(step.shape, generator=self._rng, device=step.device)
+        offset = (offset * (horizon - step)).long()
+        # float rounding of rand * n can reach n: keep t'' <= T - 1.
+        return (step + offset).clamp_(max=horizon - 1)
+
+    def _relabel(
+        self,
+        trajectory: torch.Tensor,
+        step: torch.Tensor,
+        horizon: int,
+        next_achieved: torch.Tensor,
+        desired: torch.Tensor,
+        reward_shape: torch.Size,
+    ) -> dict:
+        goal = desired[trajectory, step]
+        relabel = torch.rand(step.shape, generator=self._rng, device=step.device) < self.her_ratio
+        future = next_achieved[trajectory, self._goal_steps(step, horizon)]
+        goal = torch.where(relabel.unsqueeze(-1), future, goal)
+        reward = self.reward_fn(next_achieved[trajectory, step], goal)
+        reward = reward.reshape(step.shape + reward_shape)
+        return {
+            self.desired_goal_key: goal,
+            self.next_desired_goal_key: goal,
+            self.reward_key: reward,
+        }
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[tuple[torch.Tensor, ...], dict]:
+        _check_positive_int("batch_size", batch_size)
+        horizon = self._check_storage(storage)
+        num_stored = len(storage)
+        next_achieved = self._leaf(storage, self.next_achieved_goal_key)
+        desired = self._leaf(storage, self.desired_goal_key)
+        reward_shape = self._leaf(storage, self.reward_key).shape[2:]
+        device = next_achieved.device
+        trajectory = self._draw_trajectories(storage, num_stored, batch_size, device)
+        step = torch.randint(horizon, (batch_size,), generator=self._rng, device=device)
+        info = self._relabel(trajectory, step, horizon, next_achieved, desired, reward_shape)
+        return (trajectory, step), info
+
+    def relabel(self, episodes: TensorDictBase) -> TensorDictBase:
+        """All transitions of ``[B, T]`` (or ``[T]``) episodes, flattened and relabelled.
+
+        Every transition appears once, its goal relabelled with probability
+        ``her_ratio`` as in :meth:`sample`. This is how the HER baselines feed the
+        observation and goal normalisers from each new batch of episodes.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> sampler = HERSampler(lambda ag, g: torch.zeros(ag.shape[:-1]), her_ratio=1.0)
+            >>> ag = torch.arange(4.0).reshape(1, 4, 1)
+            >>> episodes = TensorDict({"desired_goal": -torch.ones(1, 3, 1),
+            ...     "next": {"achieved_goal": ag[:, 1:], "reward": torch.zeros(1, 3, 1)}}, [1, 3])
+            >>> out = sampler.relabel(episodes)
+            >>> out.batch_size, bool((out["desired_goal"] >= 1).all())
+            (torch.Size([3]), True)
+        """
+        if episodes.batch_dims == 1:
+            episodes = episodes.unsqueeze(0)
+        if episodes.batch_dims != 2:
+            raise ValueError(
+                f"relabel expects episodes of batch size [B, T] or [T], got {tuple(episodes.batch_size)}."
+            )
+        num_episodes, horizon = episodes.batch_size
+        next_achieved = episodes.get(self.next_achieved_goal_key)
+        trajectory = torch.arange(num_episodes, device=next_achieved.device).repeat_interleave(
+            horizon
+        )
+        step = torch.arange(horizon, device=next_achieved.device).repeat(num_episodes)
+        info = self._relabel(
+            trajectory,
+            step,
+            horizon,
+            next_achieved,
+            episodes.get(self.desired_goal_key),
+            episodes.get(self.reward_key).shape[2:],
+        )
+        out = episodes.reshape(-1).clone(False)
+        for key, value in info.items():
+            out.set(key, value)
+        return out
+
+    def _empty(self) -> None:
+        self._energy = None
+        self._pending = []
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"energy": self._energy, "pending": list(self._pending)}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._energy = state_dict["energy"]
+        self._pending = list(state_dict["pending"])
+
+    def dumps(self, path) -> None:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), path / "her_sampler.pt")
+
+    def loads(self, path) -> None:
+        self.load_state_dict(torch.load(Path(path) / "her_sampler.pt"))
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(her_ratio={self.her_ratio}, strategy={self.strategy.value!r},"
+            f" prioritization={self.prioritization.value!r}, energy_fn={self.energy_fn!r})"
+        )
+
+
+class TrajectoryReplayBuffer(TensorDictReplayBuffer):
+    """A FIFO replay buffer of whole episodes, sampled transition-wise.
+
+    The storage is a :class:`~torchrl.data.LazyTensorStorage` of ``capacity``
+    episodes, each a tensordict of batch size ``[T]`` as returned by
+    ``env.rollout(T, break_when_any_done=False)``; :meth:`extend` takes one episode
+    ``[T]`` or a batch ``[B, T]`` (one per env of a batched rollout) and overwrites
+    the oldest episodes once the buffer is full. All episodes must share ``T``.
+    Sampling is delegated to the sampler, typically a :class:`HERSampler`, whose
+    relabelled goals and rewards end up in the sampled batch (together with the
+    ``"index"`` of each transition as ``(trajectory, step)``).
+
+    Keyword Args:
+        sampler (Sampler): e.g. ``HERSampler(reward_fn)``.
+        capacity (int, optional): number of episodes kept. Defaults to ``10_000``.
+        batch_size (int, optional): default minibatch size. Defaults to ``256``.
+        device (torch.device or str, optional): device of the storage.
+            Defaults to ``"cpu"``.
+        **kwargs: passed to :class:`~torchrl.data.TensorDictReplayBuffer`
+            (``transform``, ``prefetch``...).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
+        >>> env = make_point_env(num_envs=3, seed=0)
+        >>> buffer = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn()), capacity=4)
+        >>> buffer.extend(env.rollout(20, break_when_any_done=False))
+        tensor([0, 1, 2])
+        >>> buffer.extend(env.rollout(20, break_when_any_done=False))  # wraps: FIFO
+        tensor([3, 0, 1])
+        >>> len(buffer), buffer.sample(32).batch_size
+        (4, torch.Size([32]))
+    """
+
+    def __init__(
+        self,
+        *,
+        sampler: Sampler,
+        capacity: int = 10_000,
+        batch_size: int = 256,
+        device: torch.device | str = "cpu",
+        **kwargs,
+    ):
+        self.capacity = _check_positive_int("capacity", capacity)
+        _check_positive_int("batch_size", batch_size)
+        if not isinstance(sampler, Sampler):
+            raise ValueError(f"sampler must be a torchrl Sampler, got {sampler!r}.")
+        super().__init__(
+            storage=LazyTensorStorage(capacity, device=device),
+            sampler=sampler,
+            batch_size=batch_size,
+            **kwargs,
+        )
+
+    def extend(self, tensordicts: TensorDictBase, **kwargs) -> torch.Tensor:
+        if not isinstance(tensordicts, TensorDictBase):
+            raise ValueError(f"expected a tensordict of episodes, got {type(tensordicts)}.")
+        if tensordicts.batch_dims == 1:
+            tensordicts = tensordicts.unsqueeze(0)
+        if tensordicts.batch_dims != 2:
+            raise ValueError(
+                "expected episodes of batch size [T] or [B, T], got "
+                f"{tuple(tensordicts.batch_size)}."
+            )
+        if self._storage.initialized:
+            horizon = self._storage._storage.shape[1]
+            if tensordicts.shape[1] != horizon:
+                raise ValueError(
+                    f"all episodes must have the buffer's length T={horizon}, got "
+                    f"{tensordicts.shape[1]}."
+                )
+        # Writing more episodes than fit would hit the same rows twice in one
+        # write: keep the newest ones, which FIFO would keep anyway.
+        if tensordicts.shape[0] > self.capacity:
+            tensordicts = tensordicts[-self.capacity :]
+        return super().extend(tensordicts, **kwargs)
+
+    def add(self, data: TensorDictBase) -> int:
+        if not isinstance(data, TensorDictBase) or data.batch_dims != 1:
+            raise ValueError("add expects one episode: a tensordict of batch size [T].")
+        return int(self.extend(data)[0])
