@@ -1,0 +1,157 @@
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_hgg.pool import TrajectoryPool
+
+
+def tagged(first_id, n, steps=4, moved=True):
+    """Trajectories whose achieved goal is (trajectory id, step index, 0), optionally static."""
+    ids = torch.arange(first_id, first_id + n, dtype=torch.float32)
+    t = torch.arange(steps + 1, dtype=torch.float32) if moved else torch.zeros(steps + 1)
+    ag = torch.stack(
+        [
+            ids[:, None].expand(n, steps + 1),
+            t[None].expand(n, steps + 1),
+            torch.zeros(n, steps + 1),
+        ],
+        dim=-1,
+    )
+    obs = torch.cat([ids[:, None], -ids[:, None]], dim=-1)
+    return ag, obs
+
+
+def stored_ids(pool):
+    return pool.trajectories()["achieved_goals"][:, 0, 0].long().tolist()
+
+
+def test_fifo_order_and_eviction():
+    pool = TrajectoryPool(pool_size=5)
+    assert len(pool) == 0
+    for first in (0, 3, 6):
+        ag, obs = tagged(first, 3)
+        assert pool.extend(ag, initial_observation=obs).all()
+    assert len(pool) == 5
+    assert stored_ids(pool) == [4, 5, 6, 7, 8]
+    data = pool.trajectories()
+    # Observations travel with their trajectory.
+    assert data["initial_observation"][:, 0].long().tolist() == [4, 5, 6, 7, 8]
+    assert data["achieved_goals"][:, :, 1].tolist() == [[0.0, 1.0, 2.0, 3.0, 4.0]] * 5
+
+
+def test_batch_larger_than_pool_keeps_its_last_trajectories():
+    pool = TrajectoryPool(pool_size=3)
+    pool.extend(*tagged(0, 2)[:1], initial_observation=tagged(0, 2)[1])
+    ag, obs = tagged(10, 7)
+    pool.extend(ag, initial_observation=obs)
+    assert stored_ids(pool) == [14, 15, 16]
+    pool.extend(*tagged(20, 1)[:1], initial_observation=tagged(20, 1)[1])
+    assert stored_ids(pool) == [15, 16, 20]
+
+
+def test_insertion_threshold_uses_first_and_last_step():
+    pool = TrajectoryPool(pool_size=10, threshold=0.5)
+    ag, obs = tagged(0, 4)
+    ag[1, :, 1] = 0.0  # static
+    ag[2, :, 1] = torch.tensor([0.0, 3.0, 3.0, 3.0, 0.4])  # moved, but came back within 0.5
+    ag[3, :, 1] = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.5])  # exactly the threshold: rejected
+    accepted = pool.extend(ag, initial_observation=obs)
+    assert accepted.tolist() == [True, False, False, False]
+    assert stored_ids(pool) == [0]
+
+
+def test_custom_distance():
+    # An l1 metric on the first coordinate only.
+    pool = TrajectoryPool(threshold=0.5, distance=lambda a, b: (a - b)[..., 1].abs())
+    ag, obs = tagged(0, 2)
+    ag[0, :, 0] += torch.arange(5.0)  # moves in coordinate 0, ignored by the metric
+    ag[0, :, 1] = 0.0
+    assert pool.extend(ag, initial_observation=obs).tolist() == [False, True]
+
+
+def test_add_reads_rollout_keys():
+    b, t = 3, 4
+    ag = torch.arange(b * t * 2, dtype=torch.float32).reshape(b, t, 2)
+    next_ag = ag + 100.0
+    obs = torch.randn(b, t, 5)
+    rollout = TensorDict(
+        {"achieved_goal": ag, "observation": obs, "next": {"achieved_goal": next_ag}},
+        batch_size=[b, t],
+    )
+    pool = TrajectoryPool()
+    pool.add(rollout)
+    data = pool.trajectories()
+    assert data["achieved_goals"].shape == (b, t + 1, 2)
+    torch.testing.assert_close(data["achieved_goals"][:, :t], ag)
+    torch.testing.assert_close(data["achieved_goals"][:, t], next_ag[:, -1])
+    torch.testing.assert_close(data["initial_observation"], obs[:, 0])
+    # A single [T] trajectory and custom nested keys.
+    nested = TensorDict(
+        {"goal": {"ag": ag[0]}, "obs": obs[0], "next": {"goal": {"ag": next_ag[0]}}},
+        batch_size=[t],
+    )
+    pool = TrajectoryPool(achieved_goal_key=("goal", "ag"), observation_key="obs")
+    pool.add(nested)
+    torch.testing.assert_close(pool.trajectories()["achieved_goals"][0, -1], next_ag[0, -1])
+
+
+def test_empty_pool_is_explicit():
+    pool = TrajectoryPool()
+    ag, obs = tagged(0, 2, moved=False)
+    assert not pool.extend(ag, initial_observation=obs).any()
+    assert len(pool) == 0
+    with pytest.raises(RuntimeError, match="empty"):
+        pool.trajectories()
+    with pytest.raises(RuntimeError, match="empty"):
+        pool.padded_indices(5)
+
+
+def test_padded_indices():
+    pool = TrajectoryPool(pool_size=10)
+    pool.extend(*tagged(0, 3)[:1], initial_observation=tagged(0, 3)[1])
+    assert pool.padded_indices(7).tolist() == [0, 1, 2, 0, 1, 2, 0]
+    assert pool.padded_indices(2).tolist() == [0, 1, 2]
+
+
+def test_state_dict_round_trip():
+    pool = TrajectoryPool(pool_size=4)
+    for first in (0, 3):
+        ag, obs = tagged(first, 3)
+        pool.extend(ag, initial_observation=obs)
+    state = pool.state_dict()
+    restored = TrajectoryPool(pool_size=4)
+    restored.load_state_dict(state)
+    assert stored_ids(restored) == stored_ids(pool) == [2, 3, 4, 5]
+    # The write position survives too: the next insertion evicts the same trajectory.
+    for p in (pool, restored):
+        p.extend(*tagged(9, 1)[:1], initial_observation=tagged(9, 1)[1])
+    assert stored_ids(restored) == stored_ids(pool) == [3, 4, 5, 9]
+    torch.save(state, buffer := __import__("io").BytesIO())
+    buffer.seek(0)
+    reloaded = TrajectoryPool(pool_size=4)
+    reloaded.load_state_dict(torch.load(buffer))
+    assert stored_ids(reloaded) == [2, 3, 4, 5]
+    empty = TrajectoryPool(pool_size=4)
+    restored.load_state_dict(empty.state_dict())
+    assert len(restored) == 0
+    with pytest.raises(ValueError, match="pool_size=3"):
+        TrajectoryPool(pool_size=3).load_state_dict(state)
+
+
+def test_shape_mismatch_and_validation():
+    pool = TrajectoryPool()
+    pool.extend(*tagged(0, 1)[:1], initial_observation=tagged(0, 1)[1])
+    ag, obs = tagged(1, 1, steps=6)
+    with pytest.raises(ValueError, match="same length"):
+        pool.extend(ag, initial_observation=obs)
+    with pytest.raises(ValueError, match="initial_observation"):
+        pool.extend(ag, initial_observation=obs[0])
+    with pytest.raises(ValueError, match="achieved_goals"):
+        pool.extend(ag[0], initial_observation=obs)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match=f"pool_size must be .*{bad!r}"):
+            TrajectoryPool(pool_size=bad)
+    with pytest.raises(ValueError, match="threshold must be >= 0, got -0.1"):
+        TrajectoryPool(threshold=-0.1)
+    with pytest.raises(ValueError, match="threshold must be >= 0, got nan"):
+        TrajectoryPool(threshold=float("nan"))

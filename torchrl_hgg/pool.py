@@ -1,0 +1,225 @@
+"""The FIFO pool of achieved-goal trajectories that HGG draws its exploration goals from."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
+
+from torchrl_hgg.distances import euclidean_distance
+
+
+class TrajectoryPool:
+    """FIFO store of the last trajectories' achieved goals and initial observations.
+
+    HGG (Ren et al., 2019, Alg. 1) keeps the achieved goals ``m(s_0), ..., m(s_T)``
+    and initial states of the last ``pool_size`` trajectories and matches target
+    tasks to them. As in the authors' code, a trajectory enters only if its
+    achieved goal moved by more than ``threshold`` between its first and last
+    step (so trajectories where the object never moved do not crowd the pool);
+    once full, each new trajectory replaces the oldest one.
+
+    Storage is one preallocated :class:`~tensordict.TensorDict` of batch size
+    ``[pool_size]``, created on the first accepted trajectory, with
+    ``"achieved_goals"`` (``[pool_size, T + 1, goal_dim]``) and
+    ``"initial_observation"`` (``[pool_size, obs_dim]``); the initial achieved
+    goal is ``achieved_goals[:, 0]``. Every trajectory must have the same
+    ``T``.
+
+    Empty pool: ``len(pool) == 0``, :meth:`trajectories` and
+    :meth:`padded_indices` raise ``RuntimeError``; :class:`HGGGoalProposer`
+    checks ``len(pool)`` and then proposes the targets themselves.
+
+    Args:
+        pool_size (int, optional): number of trajectories kept. Defaults to ``1000``.
+
+    Keyword Args:
+        threshold (float, optional): minimum movement of the achieved goal,
+            ``distance(m(s_0), m(s_T))``, for a trajectory to enter (strictly
+            larger). Defaults to ``0.01``.
+        distance (callable, optional): broadcasting goal distance. Defaults to
+            :func:`~torchrl_hgg.distances.euclidean_distance`.
+        achieved_goal_key (NestedKey, optional): achieved goal in the rollouts
+            given to :meth:`add`. Defaults to ``"achieved_goal"``.
+        observation_key (NestedKey, optional): observation in those rollouts.
+            Defaults to ``"observation"``.
+
+    Examples:
+        >>> pool = TrajectoryPool(pool_size=2)
+        >>> start = torch.arange(4.0)[:, None].expand(4, 2)
+        >>> step = torch.tensor([0.1, 0.003, 0.1, 0.1])  # the second one barely moves
+        >>> ag = start[:, None] + step[:, None, None] * torch.arange(3.0)[None, :, None]
+        >>> pool.extend(ag, initial_observation=torch.zeros(4, 5))
+        tensor([ True, False,  True,  True])
+        >>> len(pool), pool.trajectories()["achieved_goals"][:, 0, 0]  # FIFO: the first one left
+        (2, tensor([2., 3.]))
+        >>> pool.padded_indices(5)
+        tensor([0, 1, 0, 1, 0])
+    """
+
+    def __init__(
+        self,
+        pool_size: int = 1000,
+        *,
+        threshold: float = 0.01,
+        distance=euclidean_distance,
+        achieved_goal_key: NestedKey = "achieved_goal",
+        observation_key: NestedKey = "observation",
+    ):
+        if isinstance(pool_size, bool) or not isinstance(pool_size, int) or pool_size < 1:
+            raise ValueError(f"pool_size must be an integer >= 1, got {pool_size!r}.")
+        if not threshold >= 0:
+            raise ValueError(f"threshold must be >= 0, got {threshold!r}.")
+        if not callable(distance):
+            raise ValueError(f"distance must be callable, got {distance!r}.")
+        self.pool_size = pool_size
+        self.threshold = float(threshold)
+        self.distance = distance
+        self.achieved_goal_key = achieved_goal_key
+        self.observation_key = observation_key
+        self._storage: TensorDict | None = None
+        # Position of the next write and number of trajectories ever accepted.
+        self._cursor = 0
+        self._count = 0
+
+    def __len__(self) -> int:
+        return min(self._count, self.pool_size)
+
+    def add(self, rollout: TensorDictBase) -> torch.Tensor:
+        """Offer a batch of trajectories from a rollout, e.g. one cycle of K episodes.
+
+        Args:
+            rollout (TensorDictBase): trajectory-major data of batch size
+                ``[B, T]`` (or ``[T]`` for one trajectory), as returned by
+                ``env.rollout`` on a batched env: ``achieved_goal_key`` and
+                ``("next", achieved_goal_key)`` give ``m(s_0..s_T)`` and
+                ``observation_key`` at step 0 the initial observation.
+
+        Returns:
+            a boolean tensor ``[B]``: which trajectories entered the pool.
+
+        Examples:
+            >>> from torchrl_hgg.testing import make_point_env
+            >>> env = make_point_env(num_envs=3, seed=0)
+            >>> rollout = env.rollout(20, break_when_any_done=False)
+            >>> pool = TrajectoryPool()
+            >>> accepted = pool.add(rollout)
+            >>> len(pool) == int(accepted.sum()), pool.trajectories()["achieved_goals"].shape[1:]
+            (True, torch.Size([21, 2]))
+        """
+        if rollout.ndim == 1:
+            rollout = rollout.unsqueeze(0)
+        if rollout.ndim != 2:
+            raise ValueError(
+                f"rollout must have batch size [B, T] or [T], got {tuple(rollout.batch_size)}."
+            )
+        achieved = rollout.get(self.achieved_goal_key)
+        final = rollout.get(unravel_key(("next", self.achieved_goal_key)))[:, -1:]
+        return self.extend(
+            torch.cat([achieved, final], dim=1),
+            initial_observation=rollout.get(self.observation_key)[:, 0],
+        )
+
+    def extend(
+        self, achieved_goals: torch.Tensor, *, initial_observation: torch.Tensor
+    ) -> torch.Tensor:
+        """Offer trajectories given as tensors.
+
+        Args:
+            achieved_goals (torch.Tensor): ``[B, T + 1, goal_dim]``, ``m(s_0..s_T)``.
+            initial_observation (torch.Tensor): ``[B, obs_dim]``, the observation of ``s_0``.
+
+        Returns:
+            a boolean tensor ``[B]``: which trajectories entered the pool.
+        """
+        if achieved_goals.ndim != 3:
+            raise ValueError(
+                "achieved_goals must have shape [B, T + 1, goal_dim], got "
+                f"{tuple(achieved_goals.shape)}."
+            )
+        if initial_observation.ndim != 2 or initial_observation.shape[0] != achieved_goals.shape[0]:
+            raise ValueError(
+                f"initial_observation must have shape [B={achieved_goals.shape[0]}, obs_dim], "
+                f"got {tuple(initial_observation.shape)}."
+            )
+        moved = self.distance(achieved_goals[:, 0], achieved_goals[:, -1]) > self.threshold
+        new = TensorDict(
+            achieved_goals=achieved_goals[moved],
+            initial_observation=initial_observation[moved],
+            batch_size=[int(moved.sum())],
+        )
+        if self._storage is None and new.numel():
+            self._storage = new.apply(
+                lambda x: x.new_zeros((self.pool_size, *x.shape[1:])), batch_size=[self.pool_size]
+            )
+        if new.numel():
+            self._check_shapes(new)
+            # Only the last pool_size of a too-large batch would survive anyway.
+            new = new[-self.pool_size :]
+            slots = (self._cursor + torch.arange(new.shape[0])) % self.pool_size
+            self._storage[slots] = new.to(self._storage.device)
+            self._cursor = (self._cursor + new.shape[0]) % self.pool_size
+            self._count += int(moved.sum())
+        return moved
+
+    def _check_shapes(self, new: TensorDictBase) -> None:
+        for key in ("achieved_goals", "initial_observation"):
+            expected, got = self._storage[key].shape[1:], new[key].shape[1:]
+            if expected != got:
+                raise ValueError(
+                    f"{key} of shape {tuple(got)} per trajectory does not fit the pool, which "
+                    f"stores {tuple(expected)} (all trajectories must have the same length)."
+                )
+
+    def _order(self) -> torch.Tensor:
+        n = len(self)
+        if n == 0:
+            raise RuntimeError("the trajectory pool is empty: no trajectory has entered it yet.")
+        start = self._cursor if self._count >= self.pool_size else 0
+        return (start + torch.arange(n)) % self.pool_size
+
+    def trajectories(self) -> TensorDict:
+        """The stored trajectories, oldest first, as a TensorDict of batch size ``[len(pool)]``.
+
+        Raises:
+            RuntimeError: if the pool is empty.
+        """
+        return self._storage[self._order()]
+
+    def padded_indices(self, size: int) -> torch.Tensor:
+        """Indices into :meth:`trajectories` repeating the pool cyclically to ``size`` entries.
+
+        A pool of ``n < size`` trajectories gives ``[0, 1, ..., n - 1, 0, 1, ...]``
+        of length ``size`` (each trajectory ``floor(size / n)`` or
+        ``ceil(size / n)`` times, the oldest ones first); a pool with
+        ``n >= size`` gives ``arange(n)``, unpadded.
+
+        Raises:
+            RuntimeError: if the pool is empty.
+        """
+        n = len(self)
+        if n == 0:
+            raise RuntimeError("the trajectory pool is empty: there is nothing to pad with.")
+        return torch.arange(max(n, size)) % n
+
+    def state_dict(self) -> dict:
+        """A snapshot of the pool's content and write position (tensors and ints only)."""
+        return {
+            "storage": None if self._storage is None else self._storage.clone().to_dict(),
+            "cursor": self._cursor,
+            "count": self._count,
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Restore a :meth:`state_dict`, replacing the current content."""
+        storage = state_dict["storage"]
+        if storage is not None:
+            sizes = {value.shape[0] for value in storage.values()}
+            if sizes != {self.pool_size}:
+                raise ValueError(
+                    f"the state holds a pool of size {sorted(sizes)}, this pool has "
+                    f"pool_size={self.pool_size}."
+                )
+            storage = TensorDict(storage, batch_size=[self.pool_size]).clone()
+        self._storage = storage
+        self._cursor = int(state_dict["cursor"])
+        self._count = int(state_dict["count"])
