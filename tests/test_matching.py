@@ -107,6 +107,45 @@ def test_matches_scipy_with_ties_and_structure():
     assert exact_total(big, bipartite_matching(big)) <= exact_total(big, cols)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (3, 2), (4, 3), (5, 2), (4, 6)])
+def test_capacity_equals_repeated_columns(shape):
+    rng = np.random.default_rng(10 + sum(shape))
+    for _ in range(5):
+        capacity = rng.integers(1, 4, size=shape[1])
+        capacity[0] = max(capacity[0], shape[0] - capacity[1:].sum())
+        cost = rng.integers(0, 4, size=shape).astype(np.float64) + rng.random(shape)
+        matched = bipartite_matching(cost, capacity=capacity)
+        assert matched.shape == (shape[0],)
+        assert (np.bincount(matched.numpy(), minlength=shape[1]) <= capacity).all()
+        repeated = np.repeat(cost, capacity, axis=1)
+        assert exact_total(cost, matched) == brute_force_total(repeated)
+
+
+def test_capacity_large_instance_matches_scipy_on_repeated_columns():
+    rng = np.random.default_rng(5)
+    cost = rng.random((50, 7))
+    capacity = torch.tensor([143, 143, 143, 143, 143, 143, 142])
+    matched = bipartite_matching(torch.as_tensor(cost), capacity=capacity)
+    rows, cols = linear_sum_assignment(np.repeat(cost, capacity.numpy(), axis=1))
+    assert exact_total(cost, matched) == pytest.approx(
+        exact_total(np.repeat(cost, capacity.numpy(), axis=1), cols), abs=1e-12
+    )
+
+
+@pytest.mark.parametrize(
+    "columns, capacity, message",
+    [
+        (2, [1, 1], "total capacity 2 is below K=3"),
+        (3, [1, 0, 5], "capacity must be >= 1"),
+        (3, [1.0, 2.0, 3.0], "integer vector"),
+        (3, [1, 2], r"shape \[N=3\]"),
+    ],
+)
+def test_bad_capacity(columns, capacity, message):
+    with pytest.raises(ValueError, match=message):
+        bipartite_matching(np.zeros((3, columns)), capacity=capacity)
+
+
 def test_torch_input_keeps_device_and_dtype():
     cost = torch.tensor([[0.0, 1.0], [0.0, 2.0]], dtype=torch.float16)
     matched = bipartite_matching(cost)

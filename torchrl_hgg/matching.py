@@ -20,7 +20,7 @@ _SOURCE = "source"
 _SINK = "sink"
 
 
-def _as_cost_array(cost) -> np.ndarray:
+def _as_cost_array(cost, capacity=None) -> np.ndarray:
     if isinstance(cost, torch.Tensor):
         array = cost.detach().cpu().to(torch.float64).numpy()
     else:
@@ -33,7 +33,7 @@ def _as_cost_array(cost) -> np.ndarray:
     rows, cols = array.shape
     if rows == 0 or cols == 0:
         raise ValueError(f"cost is empty (shape {tuple(array.shape)}); it needs K >= 1 rows.")
-    if rows > cols:
+    if capacity is None and rows > cols:
         raise ValueError(
             f"cost has more rows than columns (K={rows} > N={cols}): no row-to-distinct-column "
             "assignment exists."
@@ -46,6 +46,25 @@ def _as_cost_array(cost) -> np.ndarray:
             "all costs must be finite."
         )
     return array
+
+
+def _as_capacity(capacity, rows: int, cols: int) -> np.ndarray:
+    if isinstance(capacity, torch.Tensor):
+        capacity = capacity.detach().cpu().numpy()
+    capacity = np.asarray(capacity)
+    if capacity.shape != (cols,) or not np.issubdtype(capacity.dtype, np.integer):
+        raise ValueError(
+            f"capacity must be an integer vector of shape [N={cols}], got shape "
+            f"{capacity.shape} and dtype {capacity.dtype}."
+        )
+    if (capacity < 1).any():
+        raise ValueError(f"capacity must be >= 1 everywhere, got minimum {capacity.min()}.")
+    if capacity.sum() < rows:
+        raise ValueError(
+            f"the columns' total capacity {capacity.sum()} is below K={rows} rows: no "
+            "assignment exists."
+        )
+    return capacity.astype(np.int64)
 
 
 def _exact_integer_weights(values: np.ndarray) -> list[int]:
@@ -66,18 +85,34 @@ def _exact_integer_weights(values: np.ndarray) -> list[int]:
     return [m << s for m, s in zip(significand.tolist(), shift.tolist(), strict=True)]
 
 
-def _bound_pruned_edges(edge_rows, edge_cols, weights, order):
+def _candidate_edges(array: np.ndarray, capacity: np.ndarray | None):
+    """Each row's cheapest columns holding K units of capacity: (rows, columns) of the edges."""
+    rows, cols = array.shape
+    if capacity is None:
+        keep = min(rows, cols)
+        if keep == cols:
+            columns = np.broadcast_to(np.arange(cols), (rows, cols))
+        else:
+            columns = np.argpartition(array, keep - 1, axis=1)[:, :keep]
+        return np.repeat(np.arange(rows), keep), columns.ravel()
+    order = np.argsort(array, axis=1, kind="stable")
+    units_before = np.cumsum(capacity[order], axis=1) - capacity[order]
+    inside = units_before < rows
+    return np.nonzero(inside)[0], order[inside]
+
+
+def _bound_pruned_edges(edge_rows, edge_cols, weights, order, capacity):
     """Drop the edges that no optimal assignment can use, by a greedy bound in exact integers."""
     row_min = {}
     for i, w in zip(edge_rows, weights, strict=True):
         row_min[i] = min(w, row_min.get(i, w))
     lower = sum(row_min.values())
-    used_rows, used_cols, upper = set(), set(), 0
+    used_rows, free, upper = set(), {}, 0
     for e in order.tolist():
         i, j = edge_rows[e], edge_cols[e]
-        if i not in used_rows and j not in used_cols:
+        if i not in used_rows and free.get(j, capacity(j)) > 0:
             used_rows.add(i)
-            used_cols.add(j)
+            free[j] = free.get(j, capacity(j)) - 1
             upper += weights[e]
     slack = upper - lower
     return [
@@ -87,16 +122,19 @@ def _bound_pruned_edges(edge_rows, edge_cols, weights, order):
     ]
 
 
-def bipartite_matching(cost) -> torch.Tensor:
+def bipartite_matching(cost, *, capacity=None) -> torch.Tensor:
     """Assign each row of a cost matrix a distinct column, minimising the total cost.
 
     This is the matching step of HGG (Ren et al., 2019, Alg. 1): rows are the K
     target tasks, columns the N pool trajectories. It is solved exactly as a
     networkx minimum-cost flow (network simplex) on
     ``source -> row (capacity 1) -> column (capacity 1, weight cost) -> sink``
-    with a flow of K.
+    with a flow of K. With ``capacity``, column ``j`` may take up to
+    ``capacity[j]`` rows (its edge to the sink has that capacity): the same
+    problem as repeating column ``j`` that many times, without the copies.
 
-    Two facts make this fast and exact.
+    Three facts make this fast and exact (shown for unit capacities; with
+    ``capacity``, read "K columns" as "columns holding K units of capacity").
 
     *Pruning (exact).* Let ``C_i`` be any K columns of row ``i`` such that no
     column outside ``C_i`` is cheaper than a column inside it (its K cheapest,
@@ -112,6 +150,16 @@ def bipartite_matching(cost) -> torch.Tensor:
     at least K >= r columns (Hall's condition). The graph shrinks from K*N to at
     most K*K row-column edges.
 
+    *Bound pruning (exact).* A greedy pass over the kept edges, cheapest first,
+    gives a feasible assignment of total ``U`` (a row never finds all K of its
+    columns taken, since the others hold at most K - 1). Every assignment costs
+    at least ``LB = sum_i min_j cost[i, j]``, and one that uses edge ``(i, j)``
+    at least ``LB + cost[i, j] - min_j' cost[i, j']``; edges where this exceeds
+    ``U`` belong to no optimal assignment and are dropped (the greedy edges
+    always stay, so the graph stays feasible). Both prunings keep every optimal
+    assignment that uses only the K cheapest columns of each row, so their
+    combination is exact too.
+
     *Integer weights (exact).* Network simplex is only reliable on integer
     weights. Every finite float64 is ``m * 2**e`` with integer ``m``; with
     ``e0`` the smallest such ``e`` over the kept costs, ``cost * 2**-e0`` are
@@ -124,15 +172,22 @@ def bipartite_matching(cost) -> torch.Tensor:
 
     Args:
         cost (torch.Tensor or array-like): finite costs of shape ``[K, N]``
-            with ``1 <= K <= N``.
+            with ``1 <= K <= N`` (or ``K <= capacity.sum()``).
+
+    Keyword Args:
+        capacity (torch.Tensor or array-like, optional): integers ``>= 1`` of
+            shape ``[N]``, how many rows each column may take. Defaults to
+            ``None``: one row per column.
 
     Returns:
         a ``torch.long`` tensor of shape ``[K]``: the column matched to each row
-        (distinct), on the device of ``cost`` if it is a tensor, else on CPU.
+        (distinct without ``capacity``), on the device of ``cost`` if it is a
+        tensor, else on CPU.
 
     Raises:
         ValueError: if ``cost`` is not a 2-D matrix, is empty, has more rows
-            than columns, or holds NaN or infinite values.
+            than columns (than total capacity), or holds NaN or infinite values,
+            or if ``capacity`` is not a positive integer vector of length N.
 
     Examples:
         >>> cost = torch.tensor([[1.0, 2.0, 0.0], [0.0, 5.0, 0.5]])
@@ -140,26 +195,33 @@ def bipartite_matching(cost) -> torch.Tensor:
         tensor([2, 0])
         >>> bipartite_matching([[1.0, 1.0]])  # ties: any optimum
         tensor([0])
+        >>> bipartite_matching([[0.0, 1.0], [0.0, 3.0], [0.0, 2.0]], capacity=[2, 5])
+        tensor([1, 0, 0])
     """
-    array = _as_cost_array(cost)
+    array = _as_cost_array(cost, capacity)
     rows, cols = array.shape
-    keep = min(rows, cols)
-    if keep < cols:
-        candidates = np.argpartition(array, keep - 1, axis=1)[:, :keep]
-    else:
-        candidates = np.broadcast_to(np.arange(cols), (rows, cols))
-    values = np.take_along_axis(array, candidates, axis=1).ravel()
+    if capacity is not None:
+        capacity = _as_capacity(capacity, rows, cols)
+    edge_rows, edge_cols = _candidate_edges(array, capacity)
+    values = array[edge_rows, edge_cols]
     weights = _exact_integer_weights(values)
-    edge_rows = np.repeat(np.arange(rows), keep).tolist()
-    edge_cols = candidates.ravel().tolist()
-    edges = _bound_pruned_edges(edge_rows, edge_cols, weights, np.argsort(values, kind="stable"))
+    capacity_of = (lambda j: 1) if capacity is None else (lambda j: int(capacity[j]))
+    edges = _bound_pruned_edges(
+        edge_rows.tolist(),
+        edge_cols.tolist(),
+        weights,
+        np.argsort(values, kind="stable"),
+        capacity_of,
+    )
     graph = nx.DiGraph()
     graph.add_node(_SOURCE, demand=-rows)
     graph.add_node(_SINK, demand=rows)
     # Rows are ints 0..K-1 and columns ints K..K+N-1, so both share one hashable namespace.
     graph.add_edges_from((_SOURCE, i, {"capacity": 1}) for i in range(rows))
     graph.add_edges_from((i, rows + j, {"capacity": 1, "weight": w}) for i, j, w in edges)
-    graph.add_edges_from((rows + j, _SINK, {"capacity": 1}) for j in {j for _, j, _ in edges})
+    graph.add_edges_from(
+        (rows + j, _SINK, {"capacity": capacity_of(j)}) for j in {j for _, j, _ in edges}
+    )
     _, flow = nx.network_simplex(graph)
     matched = [next(v for v, f in flow[i].items() if f) - rows for i in range(rows)]
     device = cost.device if isinstance(cost, torch.Tensor) else None
