@@ -1,0 +1,232 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from torchrl_hgg.pool import TrajectoryPool
+from torchrl_hgg.proposer import HGGGoalProposer
+from torchrl_hgg.testing import make_point_env, point_reward_fn
+from torchrl_hgg.transforms import HGGTransform
+
+STEPS = 20
+REWARD_FN = point_reward_fn()
+
+
+def zero_critic():
+    return TensorDictModule(
+        lambda o, g, a: torch.zeros(*o.shape[:-1], 1),
+        ["observation", "desired_goal", "action"],
+        ["state_action_value"],
+    )
+
+
+def greedy_actor():
+    return TensorDictModule(
+        lambda o, g: (g - o).clamp(-1, 1), ["observation", "desired_goal"], ["action"]
+    )
+
+
+def start_pool(pool_size=1000):
+    """Trajectories creeping right from the point env's start; tag 100 * trajectory + step in y.
+
+    The y tags stay below 1e-3 so every state lies within the env's success radius (0.1) of
+    its start, yet each proposed goal names the trajectory and step it came from.
+    """
+    n = 4
+    t = torch.arange(STEPS + 1.0)
+    x = -0.5 + 0.001 * t[None].expand(n, -1)
+    tag = 1e-7 * (100.0 * torch.arange(n)[:, None] + t[None])
+    ag = torch.stack([x, tag], dim=-1)
+    pool = TrajectoryPool(pool_size, threshold=0.0)
+    pool.extend(ag, initial_observation=ag[:, 0])
+    return pool
+
+
+def make_transform(pool=None, **kwargs):
+    proposer = HGGGoalProposer(
+        greedy_actor(), zero_critic(), start_pool() if pool is None else pool, d_max=2.0
+    )
+    return HGGTransform(proposer, REWARD_FN, **kwargs)
+
+
+def hgg_of(env):
+    transform = env.transform
+    return transform[-1] if isinstance(transform, Compose) else transform
+
+
+def fixed_actions(batch_shape, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return 2 * torch.rand(STEPS, *batch_shape, 2, generator=gen) - 1
+
+
+def rollout_with(env, actions):
+    td = env.reset()
+    steps = []
+    for action in actions:
+        td["action"] = action
+        td = env.step(td)
+        steps.append(td.clone())
+        td = step_mdp(td)
+    return torch.stack(steps, dim=-1)
+
+
+def check_follows_exploration_goal(rollout, proposer):
+    goal = rollout["desired_goal"]
+    # One goal per episode: the one proposed at reset, for every step.
+    assert torch.equal(goal, goal[..., :1, :].expand_as(goal))
+    assert torch.equal(rollout["next", "desired_goal"], goal)
+    assert torch.equal(goal[..., 0, :].reshape(-1, 2), proposer.last_match["exploration_goal"])
+    reward = REWARD_FN(rollout["next", "achieved_goal"], goal)
+    assert torch.equal(rollout["next", "reward"].squeeze(-1), reward)
+    assert torch.equal(rollout["next", "is_success"], (reward == 0).float())
+
+
+def test_reward_and_success_follow_the_exploration_goal():
+    plain = make_point_env(seed=3)
+    env = TransformedEnv(make_point_env(seed=3), make_transform())
+    actions = 0.01 * fixed_actions(())  # stay near the start
+    reference, rollout = rollout_with(plain, actions), rollout_with(env, actions)
+    proposer = hgg_of(env).proposer
+    check_follows_exploration_goal(rollout, proposer)
+    # The target survives unchanged, and the env itself is untouched.
+    assert torch.equal(rollout["target_goal"], reference["desired_goal"])
+    assert torch.equal(rollout["next", "target_goal"], reference["next", "desired_goal"])
+    assert torch.equal(rollout["next", "achieved_goal"], reference["next", "achieved_goal"])
+    # Exploring toward the pool's goals succeeds where the far target fails.
+    assert rollout["next", "is_success"].all() and not reference["next", "is_success"].any()
+    # The tag in the goal's y names the matched trajectory and its last step.
+    tag = round(float(rollout["desired_goal"][0, 1]) * 1e7)
+    assert divmod(tag, 100) == (int(proposer.last_match["trajectory"][0]), STEPS)
+
+
+def test_empty_pool_explores_the_targets():
+    plain = make_point_env(num_envs=3, seed=4)
+    env = TransformedEnv(make_point_env(num_envs=3, seed=4), make_transform(TrajectoryPool()))
+    actions = fixed_actions((3,))
+    reference, rollout = rollout_with(plain, actions), rollout_with(env, actions)
+    for key in reference.keys(True, True):
+        torch.testing.assert_close(rollout[key], reference[key], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_disabled_is_identical_to_the_plain_env(num_envs):
+    plain = make_point_env(num_envs=num_envs, seed=5)
+    env = TransformedEnv(make_point_env(num_envs=num_envs, seed=5), make_transform(enabled=False))
+    actions = fixed_actions(plain.batch_size)
+    reference, rollout = rollout_with(plain, actions), rollout_with(env, actions)
+    assert set(rollout.keys(True, True)) - set(reference.keys(True, True)) == {
+        "target_goal",
+        ("next", "target_goal"),
+    }
+    for key in reference.keys(True, True):
+        torch.testing.assert_close(rollout[key], reference[key], rtol=0, atol=0)
+    assert torch.equal(rollout["target_goal"], rollout["desired_goal"])
+    assert hgg_of(env).proposer.last_match is None
+
+
+def batched_envs():
+    return {
+        "vector": lambda: make_point_env(num_envs=3, seed=0),
+        "serial": lambda: SerialEnv(2, make_point_env),
+        "parallel": lambda: ParallelEnv(2, make_point_env, mp_start_method="fork"),
+    }
+
+
+@pytest.mark.parametrize("kind", ["single", "vector", "serial", "parallel"])
+def test_check_env_specs_and_batched_rollouts(kind):
+    base = make_point_env(seed=0) if kind == "single" else batched_envs()[kind]()
+    env = TransformedEnv(base, make_transform())
+    try:
+        check_env_specs(env, seed=0)
+        assert "target_goal" in env.observation_spec.keys()
+        rollout = env.rollout(5, greedy_actor(), break_when_any_done=False)
+        check_follows_exploration_goal(rollout, hgg_of(env).proposer)
+        assert torch.equal(rollout["target_goal"], rollout["next", "target_goal"])
+    finally:
+        env.close()
+
+
+def test_partial_reset_only_queries_the_reset_envs():
+    env = TransformedEnv(make_point_env(num_envs=3, seed=6), make_transform())
+    proposer = hgg_of(env).proposer
+    td = env.rollout(5, greedy_actor(), break_when_any_done=False)[..., -1]
+    td = step_mdp(td)
+    before = td.clone()
+    # New trajectories change the matching, so kept and re-drawn goals are told apart.
+    proposer.pool.extend(
+        torch.stack([torch.linspace(-0.45, 0.45, STEPS + 1), torch.zeros(STEPS + 1)], -1)[None],
+        initial_observation=torch.tensor([[-0.5, 0.0]]),
+    )
+    td["_reset"] = torch.tensor([[True], [False], [True]])
+    td = env.reset(td)
+    assert proposer.last_match.batch_size == (2,)
+    assert torch.equal(td["desired_goal"][1], before["desired_goal"][1])
+    assert torch.equal(td["target_goal"][1], before["target_goal"][1])
+    assert torch.equal(td["desired_goal"][[0, 2]], proposer.last_match["exploration_goal"])
+    assert not torch.equal(td["desired_goal"][[0, 2]], before["desired_goal"][[0, 2]])
+    # The untouched env keeps exploring toward its old goal.
+    td["action"] = torch.zeros(3, 2)
+    td = env.step(td)
+    assert torch.equal(td["next", "desired_goal"][1], before["desired_goal"][1])
+
+
+def test_state_dict_round_trip():
+    gen = torch.Generator().manual_seed(7)
+    proposer = HGGGoalProposer(
+        greedy_actor(), zero_critic(), start_pool(), d_max=2.0, goal_noise_std=0.1, generator=gen
+    )
+    transform = HGGTransform(proposer, REWARD_FN, enabled=False)
+    env = TransformedEnv(make_point_env(seed=0), transform)
+    state = env.state_dict()
+    fresh_gen = torch.Generator().manual_seed(123)
+    fresh = HGGTransform(
+        HGGGoalProposer(
+            greedy_actor(),
+            zero_critic(),
+            TrajectoryPool(),
+            d_max=2.0,
+            goal_noise_std=0.1,
+            generator=fresh_gen,
+        ),
+        REWARD_FN,
+    )
+    restored = TransformedEnv(make_point_env(seed=0), fresh)
+    restored.load_state_dict(state)
+    assert fresh.enabled is False
+    torch.testing.assert_close(
+        fresh.proposer.pool.trajectories().to_dict(), proposer.pool.trajectories().to_dict()
+    )
+    # Same pool, same noise stream: the same proposals.
+    initial, goal = torch.full((2, 2), -0.5), torch.full((2, 2), 0.5)
+    assert torch.equal(fresh.proposer.propose(initial, goal), proposer.propose(initial, goal))
+    # A plain round trip through torch.save.
+    buffer = __import__("io").BytesIO()
+    torch.save(transform.state_dict(), buffer)
+    buffer.seek(0)
+    other = make_transform(TrajectoryPool())
+    other.load_state_dict(torch.load(buffer, weights_only=False))
+    assert len(other.proposer.pool) == len(proposer.pool)
+
+
+def test_validation():
+    proposer = make_transform().proposer
+    with pytest.raises(ValueError, match="reward_fn must be callable, got 3"):
+        HGGTransform(proposer, 3)
+    with pytest.raises(ValueError, match="propose"):
+        HGGTransform(object(), REWARD_FN)
+    with pytest.raises(ValueError, match="enabled must be a bool, got 'yes'"):
+        HGGTransform(proposer, REWARD_FN, enabled="yes")
+
+
+def test_custom_keys():
+    env = make_point_env(seed=0)
+    env = TransformedEnv(
+        env,
+        make_transform(target_goal_key=("hgg", "target")),
+    )
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert isinstance(td["hgg"], TensorDict)
+    assert not torch.equal(td["hgg", "target"], td["desired_goal"])

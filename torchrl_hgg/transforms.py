@@ -1,0 +1,174 @@
+"""An env transform that makes a goal-conditioned env explore toward HGG's proposed goals."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.data import Composite
+from torchrl.envs.transforms import Transform
+
+from torchrl_hgg.proposer import HGGGoalProposer
+
+
+class HGGTransform(Transform):
+    """Replaces the desired goal of every reset episode by an HGG exploration goal.
+
+    Hindsight Goal Generation (Ren et al., 2019, Alg. 1) explores from each
+    freshly reset target task ``(s0, g*)`` toward a proposed hindsight goal.
+    On reset, this transform sends the reset envs' initial achieved goals and
+    targets to an :class:`~torchrl_hgg.proposer.HGGGoalProposer` in one call
+    (for K envs reset together that is one matching of K targets) and writes
+    the proposals to ``desired_goal_key``; the env's own goal is kept under
+    ``target_goal_key``. On every step the exploration goal stays in
+    ``desired_goal_key``, and reward and success are recomputed against it with
+    ``reward_fn`` (success is ``reward == 0``).
+
+    Partial resets of batched envs (a ``"_reset"`` mask) only query goals for
+    the envs being reset; the others keep their episode's goals. The
+    exploration goal of a running episode is read from the input tensordict of
+    each step, where a rollout or collector carries it.
+
+    With ``enabled=False`` (settable at any time) the env behaves exactly as
+    without the transform, except that ``target_goal_key`` holds a copy of the
+    env's goal, so specs and downstream code do not change.
+
+    Its ``state_dict`` holds ``enabled`` and, where the proposer has them, its
+    pool and the state of its noise generator; not the actor and critic, which
+    belong to the agent.
+
+    Args:
+        proposer (HGGGoalProposer): proposes the exploration goals.
+        reward_fn (callable): vectorised ``reward_fn(achieved_goal, desired_goal)
+            -> reward`` of the env, with leading shapes broadcast and the goal
+            dimension reduced (see :func:`~torchrl_hgg.envs.make.make_reward_fn`).
+
+    Keyword Args:
+        enabled (bool, optional): whether goals are replaced. Defaults to ``True``.
+        achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
+        desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
+        target_goal_key (NestedKey, optional): where the env's own goal is kept.
+            Defaults to ``"target_goal"``.
+        reward_key (NestedKey, optional): the reward inside ``"next"``.
+            Defaults to ``"reward"``.
+        success_key (NestedKey, optional): the success flag inside ``"next"``,
+            recomputed if present. Defaults to ``"is_success"``.
+
+    Examples:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_hgg.pool import TrajectoryPool
+        >>> from torchrl_hgg.proposer import HGGGoalProposer
+        >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
+        >>> actor = TensorDictModule(lambda o, g: (g - o).clamp(-1, 1), ["observation", "desired_goal"], ["action"])
+        >>> critic = TensorDictModule(lambda o, g, a: torch.zeros(*o.shape[:-1], 1), ["observation", "desired_goal", "action"], ["state_action_value"])
+        >>> pool = TrajectoryPool()
+        >>> proposer = HGGGoalProposer(actor, critic, pool, d_max=2.0)
+        >>> env = TransformedEnv(make_point_env(num_envs=4, seed=0), HGGTransform(proposer, point_reward_fn()))
+        >>> rollout = env.rollout(20, actor, break_when_any_done=False)
+        >>> bool((rollout["desired_goal"] == rollout["target_goal"]).all())  # empty pool: the targets
+        True
+        >>> accepted = pool.add(rollout)
+        >>> td = env.reset()
+        >>> bool((td["desired_goal"] == proposer.last_match["exploration_goal"]).all())
+        True
+    """
+
+    def __init__(
+        self,
+        proposer: HGGGoalProposer,
+        reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        *,
+        enabled: bool = True,
+        achieved_goal_key: NestedKey = "achieved_goal",
+        desired_goal_key: NestedKey = "desired_goal",
+        target_goal_key: NestedKey = "target_goal",
+        reward_key: NestedKey = "reward",
+        success_key: NestedKey = "is_success",
+    ):
+        if not callable(getattr(proposer, "propose", None)):
+            raise ValueError(
+                f"proposer must have a propose(initial_achieved_goal, desired_goal) method, got "
+                f"{type(proposer).__name__}."
+            )
+        if not callable(reward_fn):
+            raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
+        if not isinstance(enabled, bool):
+            raise ValueError(f"enabled must be a bool, got {enabled!r}.")
+        super().__init__()
+        self.proposer = proposer
+        self.reward_fn = reward_fn
+        self.enabled = enabled
+        self.achieved_goal_key = achieved_goal_key
+        self.desired_goal_key = desired_goal_key
+        self.target_goal_key = target_goal_key
+        self.reward_key = reward_key
+        self.success_key = success_key
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        target = tensordict_reset.get(self.desired_goal_key)
+        tensordict_reset.set(self.target_goal_key, target.clone())
+        if not self.enabled:
+            return tensordict_reset
+        batch_shape = tensordict_reset.batch_size
+        resetting = self._reset_mask(tensordict, batch_shape).reshape(-1)
+        if not resetting.any():
+            return tensordict_reset
+        goal_dim = target.shape[-1]
+        achieved = tensordict_reset.get(self.achieved_goal_key).reshape(-1, goal_dim)
+        goals = target.reshape(-1, goal_dim).clone()
+        goals[resetting] = self.proposer.propose(achieved[resetting], goals[resetting]).to(goals)
+        tensordict_reset.set(self.desired_goal_key, goals.reshape(target.shape))
+        return tensordict_reset
+
+    def _reset_mask(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> torch.Tensor:
+        reset = None
+        if self.parent is not None:
+            for key in self.parent.reset_keys:
+                if isinstance(key, str) or len(key) == 1:
+                    reset = tensordict.get(key, None)
+                    break
+        if reset is None:
+            return torch.ones(batch_shape, dtype=torch.bool)
+        # The mask has the done shape, [*batch, 1]: any entry resets the env.
+        return reset.reshape(*batch_shape, -1).any(-1).cpu()
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        target = next_tensordict.get(self.desired_goal_key)
+        next_tensordict.set(self.target_goal_key, target.clone())
+        if not self.enabled:
+            return next_tensordict
+        goal = tensordict.get(self.desired_goal_key)
+        next_tensordict.set(self.desired_goal_key, goal.clone())
+        reward = self.reward_fn(next_tensordict.get(self.achieved_goal_key), goal)
+        env_reward = next_tensordict.get(self.reward_key)
+        next_tensordict.set(self.reward_key, reward.reshape(env_reward.shape).to(env_reward))
+        success = next_tensordict.get(self.success_key, None)
+        if success is not None:
+            next_tensordict.set(self.success_key, (reward == 0).reshape(success.shape).to(success))
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.target_goal_key] = observation_spec[self.desired_goal_key].clone()
+        return observation_spec
+
+    def get_extra_state(self) -> dict:
+        pool = getattr(self.proposer, "pool", None)
+        generator = getattr(self.proposer, "generator", None)
+        return {
+            "enabled": self.enabled,
+            "pool": None if pool is None else pool.state_dict(),
+            "generator": None if generator is None else generator.get_state(),
+        }
+
+    def set_extra_state(self, state: dict) -> None:
+        self.enabled = state["enabled"]
+        if state["pool"] is not None:
+            self.proposer.pool.load_state_dict(state["pool"])
+        # A proposer drawing from the global generator has no stream to restore.
+        generator = getattr(self.proposer, "generator", None)
+        if state["generator"] is not None and generator is not None:
+            generator.set_state(state["generator"])
