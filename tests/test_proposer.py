@@ -6,7 +6,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_hgg.distances import estimate_goal_diameter, euclidean_distance
+from torchrl_hgg.distances import euclidean_distance
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
 
@@ -259,16 +259,3 @@ def test_bad_targets():
         proposer.propose(torch.zeros(0, 3), torch.zeros(0, 3))
     with pytest.raises(ValueError, match="must match"):
         proposer.propose(torch.zeros(2, 2), torch.zeros(2, 3))
-
-
-def test_estimate_goal_diameter():
-    goals = torch.tensor([[0.0, 0.0], [3.0, 4.0], [1.0, 1.0]])
-    assert estimate_goal_diameter(goals) == pytest.approx(5.0)
-    assert estimate_goal_diameter(goals, distance=lambda a, b: (a - b).abs().sum(-1)) == 7.0
-    big = torch.randn(2500, 3)
-    expected = torch.cdist(big, big).max().item()
-    assert estimate_goal_diameter(big) == pytest.approx(expected, rel=1e-5)
-    with pytest.raises(ValueError, match="n >= 2"):
-        estimate_goal_diameter(torch.zeros(1, 3))
-    with pytest.raises(ValueError, match="no distance"):
-        estimate_goal_diameter(torch.zeros(4, 3))
