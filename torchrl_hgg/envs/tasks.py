@@ -48,6 +48,20 @@ TASKS = (
 )
 DISTRIBUTIONS = ("interval", "standard", "obstacle", "curriculum")
 
+# What each task's goal vector is: a Cartesian position on which HGG adds
+# exploration noise in x, y (appendix C.2), an orientation quaternion (no noise:
+# the goal space is not R^d), or five stacked fingertip positions.
+GOAL_KINDS = {
+    "FetchPush": "position",
+    "FetchPickAndPlace": "position",
+    "FetchSlide": "position",
+    "FetchReach": "position",
+    "HandManipulateBlockRotate": "quaternion",
+    "HandManipulateEggRotate": "quaternion",
+    "HandManipulatePenRotate": "quaternion",
+    "HandReach": "fingertips",
+}
+
 _FETCH = "torchrl_hgg.envs.fetch:"
 _HAND = "torchrl_hgg.envs.hand:"
 _ROTATE_INTERVAL = {

@@ -1,0 +1,161 @@
+"""Factories for the HGG / HER recipe: envs, agent, replay buffer, goal proposer."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torchrl.envs import EnvBase
+
+from torchrl_hgg import env_id, make_env, make_reward_fn
+from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, HERExploration, make_actor_critic
+from torchrl_hgg.distances import estimate_goal_diameter
+from torchrl_hgg.envs.tasks import GOAL_KINDS
+from torchrl_hgg.pool import TrajectoryPool
+from torchrl_hgg.proposer import HGGGoalProposer
+from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
+from torchrl_hgg.transforms import HGGTransform
+
+# Appendix C.2: HGG adds N(0, 0.05) to the x, y coordinates of its goals on Fetch;
+# the authors clip EBP energy gains at 0.5 on Fetch and at 2.5 on Hand tasks.
+POSITION_NOISE_DIMS = (0, 1)
+ENERGY_CLIP = {"position": 0.5, "quaternion": 2.5}
+
+
+def make_envs(cfg):
+    """The K exploration envs and the evaluation envs on the target distribution."""
+    train_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.episodes, seed=cfg.seed)
+    eval_env = make_env(
+        cfg.task, cfg.distribution, num_envs=cfg.eval_episodes, seed=cfg.seed + 1_000_003
+    )
+    return train_env, eval_env
+
+
+def env_dims(env: EnvBase) -> tuple[int, int, int, torch.Tensor, torch.Tensor]:
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    goal_dim = env.observation_spec["desired_goal"].shape[-1]
+    action_spec = env.action_spec
+    low = action_spec.space.low.reshape(-1, action_spec.shape[-1])[0]
+    high = action_spec.space.high.reshape(-1, action_spec.shape[-1])[0]
+    return obs_dim, goal_dim, action_spec.shape[-1], low, high
+
+
+def make_agent(cfg, env: EnvBase):
+    """Actor, critic, exploration, loss and optimiser steps of DDPG + HER (appendix C.1)."""
+    obs_dim, goal_dim, action_dim, low, high = env_dims(env)
+    nets = make_actor_critic(
+        obs_dim,
+        goal_dim,
+        action_dim,
+        action_low=low,
+        action_high=high,
+        hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
+    )
+    loss = HERDDPGLoss(
+        nets.actor,
+        nets.critic,
+        gamma=cfg.gamma,
+        action_l2=cfg.action_l2,
+        action_low=low,
+        action_high=high,
+    )
+    updater = DDPGHERUpdater(
+        loss,
+        obs_normalizer=nets.obs_normalizer,
+        goal_normalizer=nets.goal_normalizer,
+        actor_lr=cfg.actor_lr,
+        critic_lr=cfg.critic_lr,
+        polyak=cfg.polyak,
+    )
+    exploration = HERExploration(
+        action_low=low, action_high=high, noise_std=cfg.noise_eps, random_eps=cfg.random_eps
+    )
+    return nets, loss, updater, exploration
+
+
+def make_buffer(cfg) -> tuple[TrajectoryReplayBuffer, HERSampler]:
+    reward_fn = make_reward_fn(env_id(cfg.task, cfg.distribution))
+    energy_fn = None
+    if cfg.prioritization == "energy":
+        kind = GOAL_KINDS[cfg.task]
+        energy_fn = TrajectoryEnergy(
+            goal_kind=kind,
+            height_index=2 if kind == "position" else None,
+            clip_energy=ENERGY_CLIP[kind],
+        )
+    sampler = HERSampler(
+        reward_fn,
+        her_ratio=cfg.her_ratio,
+        strategy=cfg.her_strategy,
+        prioritization=cfg.prioritization,
+        energy_fn=energy_fn,
+    )
+    buffer = TrajectoryReplayBuffer(
+        sampler=sampler, capacity=cfg.buffer_size, batch_size=cfg.batch_size
+    )
+    return buffer, sampler
+
+
+def goal_space_diameter(eval_env: EnvBase, resets: int = 5) -> float:
+    """d_max of L*, from initial achieved goals and goals of the target distribution."""
+    goals = []
+    for _ in range(resets):
+        td = eval_env.reset()
+        goals += [td["achieved_goal"], td["desired_goal"]]
+    return estimate_goal_diameter(torch.cat(goals).reshape(-1, goals[0].shape[-1]))
+
+
+def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase):
+    """Pool, proposer and the transform that puts HGG's goals into ``train_env``."""
+    pool = TrajectoryPool(cfg.pool_size, threshold=cfg.pool_threshold)
+    position_goals = GOAL_KINDS[cfg.task] == "position"
+    generator = torch.Generator().manual_seed(cfg.seed)
+    proposer = HGGGoalProposer(
+        nets.actor,
+        nets.critic,
+        pool,
+        d_max=goal_space_diameter(eval_env),
+        gamma=cfg.gamma,
+        c=cfg.hgg_c,
+        L=cfg.hgg_L,
+        goal_noise_std=cfg.goal_noise if position_goals else 0.0,
+        goal_noise_dims=POSITION_NOISE_DIMS if position_goals else None,
+        generator=generator,
+    )
+    transform = HGGTransform(proposer, make_reward_fn(env_id(cfg.task, cfg.distribution)))
+    train_env.append_transform(transform)
+    return pool, proposer, transform
+
+
+def gym_envs(env: EnvBase):
+    """The gymnasium envs inside a TorchRL env made by :func:`make_env`."""
+    base = env.base_env._env
+    return list(getattr(base, "envs", [base]))
+
+
+def env_rng_states(env: EnvBase) -> list[dict]:
+    return [e.unwrapped.np_random.bit_generator.state for e in gym_envs(env)]
+
+
+def set_env_rng_states(env: EnvBase, states: list[dict]) -> None:
+    for e, state in zip(gym_envs(env), states, strict=True):
+        e.unwrapped.np_random.bit_generator.state = state
+
+
+def episode_length(cfg) -> int:
+    return gym.spec(env_id(cfg.task, cfg.distribution)).max_episode_steps
+
+
+def warmup_rollouts(cfg) -> int:
+    """Random-action rollouts of all K envs that cover ``warmup_steps`` env steps."""
+    return math.ceil(cfg.warmup_steps / (cfg.episodes * episode_length(cfg)))
+
+
+def seed_everything(seed: int) -> None:
+    import random
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)

@@ -1,0 +1,342 @@
+"""Train DDPG with Hindsight Goal Generation (HGG) or plain HER on a paper task.
+
+Ren et al., "Exploration via Hindsight Goal Generation", NeurIPS 2019. Every
+cycle resets K envs on the target distribution, lets HGG pick one exploration
+goal per env (a min-cost matching between targets and past trajectories,
+scored by the critic) or keeps the targets (HER), rolls out the K episodes in
+one batch, stores them, runs 20 DDPG+HER minibatch updates per episode, and
+evaluates the deterministic policy on the target distribution.
+
+    python recipes/hgg.py                              # HGG+EBP on FetchPush-interval
+    python recipes/hgg.py method=her prioritization=none seed=3 epochs=2
+    python recipes/hgg.py out=runs/a resume=true       # continue a killed run
+
+Writes to ``out``: ``config.yaml``, ``progress.csv`` (one row per cycle),
+``proposals.csv`` (exploration and target goals of every episode), TorchRL CSV
+logger scalars under ``logs/``, ``checkpoint.pt`` every ``checkpoint_every``
+cycles, and the plots ``success.png`` and ``goals.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+import yaml
+from hydra.core.config_store import ConfigStore
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.record.loggers.csv import CSVLogger
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from factories import (  # noqa: E402
+    env_rng_states,
+    episode_length,
+    make_agent,
+    make_buffer,
+    make_envs,
+    make_goal_proposal,
+    seed_everything,
+    set_env_rng_states,
+    warmup_rollouts,
+)
+from plot import plot_curves, plot_goals  # noqa: E402
+
+from torchrl_hgg import DISTRIBUTIONS, TASKS, env_id  # noqa: E402
+from torchrl_hgg.envs.tasks import GOAL_KINDS  # noqa: E402
+
+METHODS = ("hgg", "her")
+PRIORITIZATIONS = ("none", "energy")
+HER_STRATEGIES = ("future", "final")
+
+
+@dataclass
+class Config:
+    # Task and method
+    task: str = "FetchPush"
+    distribution: str = "interval"
+    method: str = "hgg"  # hgg | her
+    prioritization: str = "energy"  # none | energy (the authors' default)
+    seed: int = 0
+    # Protocol (appendix C.1; DESIGN.md): epochs x cycles x K episodes
+    epochs: int = 20
+    cycles: int = 20
+    episodes: int = 50  # per cycle; K, the number of targets matched at once
+    eval_episodes: int = 100
+    warmup_steps: int = 10_000  # random-action env steps before the first cycle
+    # DDPG + HER
+    buffer_size: int = 10_000  # trajectories
+    batch_size: int = 256
+    updates_per_episode: int = 20
+    her_ratio: float = 0.8
+    her_strategy: str = "future"
+    gamma: float = 0.98
+    polyak: float = 0.95
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    action_l2: float = 1.0
+    random_eps: float = 0.3
+    noise_eps: float = 0.2
+    hidden_size: int = 256
+    hidden_layers: int = 3
+    # HGG
+    hgg_c: float = 3.0
+    hgg_L: float = 5.0
+    pool_size: int = 1000
+    pool_threshold: float = 0.01
+    goal_noise: float = 0.05  # on x, y of position goals only (appendix C.2)
+    # Run
+    out: str = "runs/${task}-${distribution}-${method}-${prioritization}-s${seed}"
+    checkpoint_every: int = 5  # cycles
+    resume: bool = False
+    threads: int = 1
+    progress_bar: bool = True
+    plots: bool = True
+
+
+ConfigStore.instance().store(name="hgg_config", node=Config)
+
+
+def check_config(cfg: Config) -> None:
+    """Stop before any work on values the run cannot use."""
+
+    def choice(name, allowed):
+        value = getattr(cfg, name)
+        if value not in allowed:
+            raise ValueError(f"Unknown {name} {value!r}; allowed: {', '.join(allowed)}.")
+
+    choice("task", TASKS)
+    choice("distribution", DISTRIBUTIONS)
+    env_id(cfg.task, cfg.distribution)  # raises for pairs the paper does not define
+    choice("method", METHODS)
+    choice("prioritization", PRIORITIZATIONS)
+    choice("her_strategy", HER_STRATEGIES)
+    for name in ("epochs", "cycles", "episodes", "eval_episodes", "batch_size", "buffer_size",
+                 "updates_per_episode", "pool_size", "checkpoint_every", "threads",
+                 "hidden_size", "hidden_layers"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}.")
+    if cfg.warmup_steps < 0:
+        raise ValueError(f"warmup_steps must be >= 0, got {cfg.warmup_steps}.")
+    if cfg.prioritization == "energy" and GOAL_KINDS[cfg.task] not in ("position", "quaternion"):
+        raise ValueError(
+            f"prioritization='energy' needs position or quaternion goals; {cfg.task} has "
+            f"{GOAL_KINDS[cfg.task]} goals: use prioritization=none."
+        )
+    if cfg.resume and not (Path(cfg.out) / "checkpoint.pt").exists():
+        raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
+
+
+PROGRESS_FIELDS = [
+    "epoch", "cycle", "episode", "env_steps", "test_success", "train_success",
+    "goal_distance", "loss_actor", "loss_value", "pool_size", "cycle_time_s", "time_s",
+]
+
+
+def append_rows(path: Path, fields: list[str], rows: list[dict]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+def truncate_csv(path: Path, keep) -> None:
+    """Drop rows written after the checkpoint a resumed run restarts from."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        fields, rows = reader.fieldnames, [row for row in reader if keep(row)]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    # Write then rename: a run killed mid-write keeps its previous checkpoint.
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def evaluate(eval_env, actor, horizon: int) -> float:
+    """Success rate at the last step of deterministic episodes on the target distribution."""
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        rollout = eval_env.rollout(horizon, actor, break_when_any_done=False)
+    return rollout["next", "is_success"][:, -1].float().mean().item()
+
+
+def train(cfg: Config) -> Path:
+    check_config(cfg)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(OmegaConf.to_container(cfg, resolve=True)))
+    torch.set_num_threads(cfg.threads)
+    seed_everything(cfg.seed)
+
+    # Envs, agent, replay, goal proposal
+    train_env, eval_env = make_envs(cfg)
+    horizon = episode_length(cfg)
+    nets, loss_module, updater, exploration = make_agent(cfg, train_env)
+    buffer, sampler = make_buffer(cfg)
+    pool = proposer = transform = None
+    if cfg.method == "hgg":
+        pool, proposer, transform = make_goal_proposal(cfg, nets, train_env, eval_env)
+    behaviour = TensorDictSequential(nets.actor, exploration)
+    logger = CSVLogger(exp_name="logs", log_dir=str(out))
+
+    def checkpoint_state(cycle_index: int, env_steps: int, elapsed: float) -> dict:
+        return {
+            "cycle_index": cycle_index,
+            "env_steps": env_steps,
+            "elapsed": elapsed,
+            "loss_module": loss_module.state_dict(),
+            "actor_optimizer": updater.actor_optimizer.state_dict(),
+            "critic_optimizer": updater.critic_optimizer.state_dict(),
+            "buffer": buffer.state_dict(),
+            "transform": transform.state_dict() if transform is not None else None,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": np.random.get_state(),
+                "python": random.getstate(),
+                "train_env": env_rng_states(train_env),
+                "eval_env": env_rng_states(eval_env),
+            },
+        }
+
+    start_cycle, env_steps, elapsed = 0, 0, 0.0
+    if cfg.resume:
+        state = torch.load(out / "checkpoint.pt", weights_only=False)
+        loss_module.load_state_dict(state["loss_module"])
+        updater.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        updater.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        buffer.load_state_dict(state["buffer"])
+        if transform is not None:
+            transform.load_state_dict(state["transform"])
+        torch.set_rng_state(state["rng"]["torch"])
+        np.random.set_state(state["rng"]["numpy"])
+        random.setstate(state["rng"]["python"])
+        set_env_rng_states(train_env, state["rng"]["train_env"])
+        set_env_rng_states(eval_env, state["rng"]["eval_env"])
+        start_cycle, env_steps, elapsed = state["cycle_index"], state["env_steps"], state["elapsed"]
+        for name in ("progress.csv", "proposals.csv"):
+            truncate_csv(out / name, lambda row: int(row["cycle"]) < start_cycle)
+    else:
+        for name in ("progress.csv", "proposals.csv"):
+            (out / name).unlink(missing_ok=True)
+        # Warm-up: random actions on the targets fill the buffer and the normalisers.
+        if transform is not None:
+            transform.enabled = False
+        for _ in range(warmup_rollouts(cfg)):
+            rollout = train_env.rollout(horizon, break_when_any_done=False)
+            buffer.extend(rollout)
+            updater.update_normalizers(sampler.relabel(rollout))
+            env_steps += rollout.numel()
+        if transform is not None:
+            transform.enabled = True
+
+    total_cycles = cfg.epochs * cfg.cycles
+    bar = tqdm(
+        range(start_cycle, total_cycles),
+        initial=start_cycle,
+        total=total_cycles,
+        disable=not cfg.progress_bar,
+        desc=f"{cfg.method}{'+EBP' if cfg.prioritization == 'energy' else ''} {cfg.task}",
+    )
+    for cycle_index in bar:
+        cycle_start = time.perf_counter()
+        epoch, cycle = divmod(cycle_index, cfg.cycles)
+
+        # Explore: K envs reset on targets; HGG's transform swaps in its goals.
+        with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+            rollout = train_env.rollout(horizon, behaviour, break_when_any_done=False)
+        env_steps += rollout.numel()
+        buffer.extend(rollout)
+        updater.update_normalizers(sampler.relabel(rollout))
+
+        # Learn: 20 minibatches per episode, then one target update (appendix C.1).
+        losses = []
+        for _ in range(cfg.episodes):
+            for _ in range(cfg.updates_per_episode):
+                losses.append(updater.update(buffer.sample()))
+            updater.update_target()
+        losses = torch.stack(losses).mean()
+
+        if pool is not None:
+            pool.add(rollout)
+        test_success = evaluate(eval_env, nets.actor, horizon)
+
+        # Log
+        first = rollout[:, 0]
+        targets = first.get("target_goal", first["desired_goal"])
+        goals = first["desired_goal"]
+        cycle_time = time.perf_counter() - cycle_start
+        elapsed += cycle_time
+        row = {
+            "epoch": epoch,
+            "cycle": cycle_index,
+            "episode": (cycle_index + 1) * cfg.episodes,
+            "env_steps": env_steps,
+            "test_success": test_success,
+            # Success on the targets, whatever goal the episode explored toward.
+            "train_success": _target_success(rollout, targets, sampler.reward_fn),
+            "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
+            "loss_actor": losses["loss_actor"].item(),
+            "loss_value": losses["loss_value"].item(),
+            "pool_size": len(pool) if pool is not None else 0,
+            "cycle_time_s": cycle_time,
+            "time_s": elapsed,
+        }
+        append_rows(out / "progress.csv", PROGRESS_FIELDS, [row])
+        goal_dim = goals.shape[-1]
+        goal_fields = [f"goal_{d}" for d in range(goal_dim)] + [f"target_{d}" for d in range(goal_dim)]
+        append_rows(
+            out / "proposals.csv",
+            ["cycle", "env"] + goal_fields,
+            [
+                {"cycle": cycle_index, "env": i, **dict(zip(goal_fields, torch.cat([g, t]).tolist()))}
+                for i, (g, t) in enumerate(zip(goals, targets))
+            ],
+        )
+        for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
+            logger.log_scalar(key, row[key], step=row["episode"])
+        bar.set_postfix(success=f"{test_success:.2f}", goal_dist=f"{row['goal_distance']:.3f}")
+
+        if (cycle_index + 1) % cfg.checkpoint_every == 0 or cycle_index + 1 == total_cycles:
+            save_checkpoint(out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed))
+
+    bar.close()
+    if cfg.plots:
+        plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
+        plot_goals(out, out / "goals.png")
+    return out
+
+
+def _target_success(rollout: TensorDict, targets: torch.Tensor, reward_fn) -> float:
+    final = rollout["next", "achieved_goal"][:, -1]
+    return (reward_fn(final, targets) == 0).float().mean().item()
+
+
+@hydra.main(version_base=None, config_path="config", config_name="hgg")
+def main(cfg: Config) -> None:
+    out = train(cfg)
+    print(f"results in {out}")
+
+
+if __name__ == "__main__":
+    main()

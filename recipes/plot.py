@@ -1,0 +1,131 @@
+"""Plots for HGG/HER runs: learning curves over seeds and the goals HGG proposed.
+
+Usage::
+
+    python recipes/plot.py curves RUN_DIR [RUN_DIR ...] --out success.png
+    python recipes/plot.py goals RUN_DIR --out goals.png
+
+``curves`` groups runs by method (``hgg``/``her`` plus ``+EBP`` when energy
+prioritisation is on) and draws the median test success over seeds with the
+band holding the middle 60% of seeds (20th-80th percentile, appendix B.2).
+``goals`` draws the proposed exploration goals on the table plane coloured by
+training time, with the targets (appendix D.1, Fig. 9a/b), and the mean
+distance between proposed and target goals over training (Fig. 9c).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
+
+
+def method_label(run_dir: Path) -> str:
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    label = config["method"].upper()
+    if config.get("prioritization", "none") == "energy":
+        label += "+EBP"
+    return label
+
+
+def curves_by_method(run_dirs: list[Path], column: str = "test_success"):
+    """Per method: the common episode grid and one row of ``column`` per seed."""
+    grouped = defaultdict(list)
+    for run_dir in run_dirs:
+        progress = read_csv(run_dir / "progress.csv")
+        if progress:
+            grouped[method_label(run_dir)].append((progress["episode"], progress[column]))
+    curves = {}
+    for label, runs in grouped.items():
+        length = min(len(episodes) for episodes, _ in runs)
+        episodes = runs[0][0][:length]
+        curves[label] = (episodes, np.stack([values[:length] for _, values in runs]))
+    return curves
+
+
+def plot_curves(run_dirs: list[Path], out: Path, column: str = "test_success", title: str = ""):
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, (episodes, values) in sorted(curves_by_method(run_dirs, column).items()):
+        median = np.median(values, axis=0)
+        low, high = np.percentile(values, [20, 80], axis=0)
+        (line,) = ax.plot(episodes, median, label=f"{label} ({len(values)} seeds)")
+        ax.fill_between(episodes, low, high, color=line.get_color(), alpha=0.25)
+    ax.set_xlabel("episodes")
+    ax.set_ylabel(column.replace("_", " "))
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def plot_goals(run_dir: Path, out: Path):
+    proposals = read_csv(run_dir / "proposals.csv")
+    progress = read_csv(run_dir / "progress.csv")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
+    if proposals:
+        time = proposals["cycle"]
+        left.scatter(proposals["target_0"], proposals["target_1"], c="red", marker="x", s=12, label="targets")
+        points = left.scatter(
+            proposals["goal_0"], proposals["goal_1"], c=time, cmap="winter", s=8, label="proposed"
+        )
+        fig.colorbar(points, ax=left, label="cycle")
+        left.set_aspect("equal", adjustable="datalim")
+        left.legend(loc="best")
+    left.set_xlabel("goal x")
+    left.set_ylabel("goal y")
+    left.set_title("proposed exploration goals (blue: early, green: late)")
+    if progress and "goal_distance" in progress:
+        right.plot(progress["episode"], progress["goal_distance"])
+    right.set_xlabel("episodes")
+    right.set_ylabel("mean ||proposed - target||")
+    right.set_title("distance of proposed goals to targets")
+    right.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    curves = sub.add_parser("curves", help="median success over seeds, per method")
+    curves.add_argument("runs", nargs="+", type=Path)
+    curves.add_argument("--out", type=Path, default=Path("success.png"))
+    curves.add_argument("--column", default="test_success")
+    curves.add_argument("--title", default="")
+    goals = sub.add_parser("goals", help="proposed goals and their distance to targets")
+    goals.add_argument("run", type=Path)
+    goals.add_argument("--out", type=Path, default=Path("goals.png"))
+    args = parser.parse_args(argv)
+    if args.command == "curves":
+        missing = [str(r) for r in args.runs if not (r / "progress.csv").exists()]
+        if missing:
+            parser.error(f"no progress.csv in: {', '.join(missing)}")
+        plot_curves(args.runs, args.out, args.column, args.title)
+    else:
+        if not (args.run / "progress.csv").exists():
+            parser.error(f"no progress.csv in {args.run}")
+        plot_goals(args.run, args.out)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
