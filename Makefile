@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -e ".[test]"
 	touch $(STAMP)
 
+# The small default budget: 25 cycles of 50 episodes (1,250 episodes).
+TRAIN_BUDGET := epochs=1 cycles=25
+
 train: $(STAMP)
-	$(PY) recipes/hgg.py $(ARGS)
+	$(PY) recipes/hgg.py $(TRAIN_BUDGET) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q

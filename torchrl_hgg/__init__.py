@@ -1,7 +1,51 @@
-"""Hindsight Goal Generation (Ren et al., NeurIPS 2019) as TorchRL components."""
+"""Hindsight Goal Generation (Ren et al., NeurIPS 2019) as TorchRL components.
+
+- environments: :func:`make_env` (the paper's task distributions),
+- HER backbone: :class:`TrajectoryReplayBuffer`, :class:`HERSampler`,
+  :class:`RunningNormalizer`, :func:`make_actor_critic`, :class:`HERDDPGLoss`,
+  :class:`HERExploration`, :class:`DDPGHERUpdater`,
+- HGG: :class:`TrajectoryPool`, :class:`HGGGoalProposer`,
+  :func:`bipartite_matching`, :class:`HGGTransform`.
+"""
 
 import gymnasium_robotics  # noqa: F401  (registers the simulator's Fetch and Hand envs)
 
+from torchrl_hgg.agent import (
+    DDPGHERUpdater,
+    HERDDPGLoss,
+    HERExploration,
+    make_actor_critic,
+)
+from torchrl_hgg.distances import estimate_goal_diameter, euclidean_distance
 from torchrl_hgg.envs import DISTRIBUTIONS, TASKS, env_id, make_env, make_goal_env, make_reward_fn
+from torchrl_hgg.matching import assignment_distance, bipartite_matching, task_set_distance
+from torchrl_hgg.normalizer import RunningNormalizer
+from torchrl_hgg.pool import TrajectoryPool
+from torchrl_hgg.proposer import HGGGoalProposer
+from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
+from torchrl_hgg.transforms import HGGTransform
 
-__all__ = ["DISTRIBUTIONS", "TASKS", "env_id", "make_env", "make_goal_env", "make_reward_fn"]
+__all__ = [
+    "DISTRIBUTIONS",
+    "TASKS",
+    "DDPGHERUpdater",
+    "HERDDPGLoss",
+    "HERExploration",
+    "HERSampler",
+    "HGGGoalProposer",
+    "HGGTransform",
+    "RunningNormalizer",
+    "TrajectoryEnergy",
+    "TrajectoryPool",
+    "TrajectoryReplayBuffer",
+    "assignment_distance",
+    "bipartite_matching",
+    "env_id",
+    "estimate_goal_diameter",
+    "euclidean_distance",
+    "make_actor_critic",
+    "make_env",
+    "make_goal_env",
+    "make_reward_fn",
+    "task_set_distance",
+]
