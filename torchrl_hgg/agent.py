@@ -441,9 +441,10 @@ class HERExploration(TensorDictModuleBase):
         >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
         ...     bool(explore(td.clone())["action"].eq(0).all())
         True
-        >>> action = explore(td.clone())["action"]
-        >>> bool(action.abs().le(1).all()), round(action.std().item(), 1)
-        (True, 0.4)
+        >>> _ = torch.manual_seed(0)
+        >>> action = explore(td.clone())["action"]  # std: sqrt(0.7 * 0.2**2 + 0.3 / 3) = 0.36
+        >>> bool(action.abs().le(1).all()), bool(0.33 < action.std() < 0.39)
+        (True, True)
     """
 
     def __init__(
