@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium as gym
 import numpy as np
 import torch
@@ -146,11 +144,6 @@ def set_env_rng_states(env: EnvBase, states: list[dict]) -> None:
 
 def episode_length(cfg) -> int:
     return gym.spec(env_id(cfg.task, cfg.distribution)).max_episode_steps
-
-
-def warmup_rollouts(cfg) -> int:
-    """Random-action rollouts of all K envs that cover ``warmup_steps`` env steps."""
-    return math.ceil(cfg.warmup_steps / (cfg.episodes * episode_length(cfg)))
 
 
 def seed_everything(seed: int) -> None:

@@ -50,7 +50,6 @@ from factories import (  # noqa: E402
     make_goal_proposal,
     seed_everything,
     set_env_rng_states,
-    warmup_rollouts,
 )
 from plot import plot_curves, plot_goals  # noqa: E402
 
@@ -75,7 +74,7 @@ class Config:
     cycles: int = 20
     episodes: int = 50  # per cycle; K, the number of targets matched at once
     eval_episodes: int = 100
-    warmup_steps: int = 10_000  # random-action env steps before the first cycle
+    warmup_steps: int = 10_000  # env steps collected before the first update
     # DDPG + HER
     buffer_size: int = 10_000  # trajectories
     batch_size: int = 256
@@ -123,9 +122,20 @@ def check_config(cfg: Config) -> None:
     choice("method", METHODS)
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
-    for name in ("epochs", "cycles", "episodes", "eval_episodes", "batch_size", "buffer_size",
-                 "updates_per_episode", "pool_size", "checkpoint_every", "threads",
-                 "hidden_size", "hidden_layers"):
+    for name in (
+        "epochs",
+        "cycles",
+        "episodes",
+        "eval_episodes",
+        "batch_size",
+        "buffer_size",
+        "updates_per_episode",
+        "pool_size",
+        "checkpoint_every",
+        "threads",
+        "hidden_size",
+        "hidden_layers",
+    ):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}.")
     if cfg.warmup_steps < 0:
@@ -140,8 +150,18 @@ def check_config(cfg: Config) -> None:
 
 
 PROGRESS_FIELDS = [
-    "epoch", "cycle", "episode", "env_steps", "test_success", "train_success",
-    "goal_distance", "loss_actor", "loss_value", "pool_size", "cycle_time_s", "time_s",
+    "epoch",
+    "cycle",
+    "episode",
+    "env_steps",
+    "test_success",
+    "train_success",
+    "goal_distance",
+    "loss_actor",
+    "loss_value",
+    "pool_size",
+    "cycle_time_s",
+    "time_s",
 ]
 
 
@@ -239,16 +259,6 @@ def train(cfg: Config) -> Path:
     else:
         for name in ("progress.csv", "proposals.csv"):
             (out / name).unlink(missing_ok=True)
-        # Warm-up: random actions on the targets fill the buffer and the normalisers.
-        if transform is not None:
-            transform.enabled = False
-        for _ in range(warmup_rollouts(cfg)):
-            rollout = train_env.rollout(horizon, break_when_any_done=False)
-            buffer.extend(rollout)
-            updater.update_normalizers(sampler.relabel(rollout))
-            env_steps += rollout.numel()
-        if transform is not None:
-            transform.enabled = True
 
     total_cycles = cfg.epochs * cfg.cycles
     bar = tqdm(
@@ -269,12 +279,15 @@ def train(cfg: Config) -> Path:
         buffer.extend(rollout)
         updater.update_normalizers(sampler.relabel(rollout))
 
-        # Learn: 20 minibatches per episode, then one target update (appendix C.1).
-        losses = []
-        for _ in range(cfg.episodes):
-            for _ in range(cfg.updates_per_episode):
-                losses.append(updater.update(buffer.sample()))
-            updater.update_target()
+        # Learn: 20 minibatches per episode, then one target update (appendix C.1),
+        # once the buffer holds warmup_steps transitions (as the authors' code does).
+        losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
+        if len(buffer) * horizon >= cfg.warmup_steps:
+            losses = []
+            for _ in range(cfg.episodes):
+                for _ in range(cfg.updates_per_episode):
+                    losses.append(updater.update(buffer.sample()))
+                updater.update_target()
         losses = torch.stack(losses).mean()
 
         if pool is not None:
@@ -304,12 +317,18 @@ def train(cfg: Config) -> Path:
         }
         append_rows(out / "progress.csv", PROGRESS_FIELDS, [row])
         goal_dim = goals.shape[-1]
-        goal_fields = [f"goal_{d}" for d in range(goal_dim)] + [f"target_{d}" for d in range(goal_dim)]
+        goal_fields = [f"goal_{d}" for d in range(goal_dim)] + [
+            f"target_{d}" for d in range(goal_dim)
+        ]
         append_rows(
             out / "proposals.csv",
             ["cycle", "env"] + goal_fields,
             [
-                {"cycle": cycle_index, "env": i, **dict(zip(goal_fields, torch.cat([g, t]).tolist()))}
+                {
+                    "cycle": cycle_index,
+                    "env": i,
+                    **dict(zip(goal_fields, torch.cat([g, t]).tolist())),
+                }
                 for i, (g, t) in enumerate(zip(goals, targets))
             ],
         )
@@ -318,7 +337,9 @@ def train(cfg: Config) -> Path:
         bar.set_postfix(success=f"{test_success:.2f}", goal_dist=f"{row['goal_distance']:.3f}")
 
         if (cycle_index + 1) % cfg.checkpoint_every == 0 or cycle_index + 1 == total_cycles:
-            save_checkpoint(out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed))
+            save_checkpoint(
+                out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed)
+            )
 
     bar.close()
     if cfg.plots:

@@ -82,7 +82,9 @@ def plot_goals(run_dir: Path, out: Path):
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
     if proposals:
         time = proposals["cycle"]
-        left.scatter(proposals["target_0"], proposals["target_1"], c="red", marker="x", s=12, label="targets")
+        left.scatter(
+            proposals["target_0"], proposals["target_1"], c="red", marker="x", s=12, label="targets"
+        )
         points = left.scatter(
             proposals["goal_0"], proposals["goal_1"], c=time, cmap="winter", s=8, label="proposed"
         )
@@ -104,7 +106,9 @@ def plot_goals(run_dir: Path, out: Path):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     curves = sub.add_parser("curves", help="median success over seeds, per method")
     curves.add_argument("runs", nargs="+", type=Path)

@@ -44,7 +44,9 @@ def finished_cycles(run_dir: Path) -> int:
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--root", type=Path, required=True)
     parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
@@ -63,9 +65,17 @@ def main(argv=None):
                 print(f"done already: {run_dir}")
                 continue
             resume = ["resume=true"] if (run_dir / "checkpoint.pt").exists() else []
-            command = [sys.executable, str(RECIPE), *METHODS[method], f"seed={seed}",
-                       f"out={run_dir}", "threads=1", "progress_bar=false", *resume,
-                       *args.overrides]
+            command = [
+                sys.executable,
+                str(RECIPE),
+                *METHODS[method],
+                f"seed={seed}",
+                f"out={run_dir}",
+                "threads=1",
+                "progress_bar=false",
+                *resume,
+                *args.overrides,
+            ]
             queue.append((run_dir, command))
 
     running = []
@@ -76,7 +86,9 @@ def main(argv=None):
             run_dir.mkdir(parents=True, exist_ok=True)
             log = open(run_dir / "train.log", "a")
             print(f"start: {run_dir}", flush=True)
-            running.append((run_dir, subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log))
+            running.append(
+                (run_dir, subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log)
+            )
         time.sleep(5)
         for entry in list(running):
             run_dir, process, log = entry

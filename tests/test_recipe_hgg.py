@@ -19,7 +19,7 @@ TINY = [
     "eval_episodes=2",
     "epochs=1",
     "cycles=2",
-    "warmup_steps=100",
+    "warmup_steps=200",
     "updates_per_episode=2",
     "batch_size=16",
     "buffer_size=20",
@@ -41,11 +41,15 @@ def rows(path):
 
 @pytest.mark.parametrize("method,prioritization", [("hgg", "energy"), ("her", "none")])
 def test_smoke_run_writes_everything(tmp_path, method, prioritization):
-    out = hgg.train(config(f"method={method}", f"prioritization={prioritization}", f"out={tmp_path}"))
+    out = hgg.train(
+        config(f"method={method}", f"prioritization={prioritization}", f"out={tmp_path}")
+    )
     progress = rows(out / "progress.csv")
     assert [int(r["cycle"]) for r in progress] == [0, 1]
     assert [int(r["episode"]) for r in progress] == [3, 6]
-    assert int(progress[-1]["env_steps"]) == 150 + 6 * 50  # warm-up rollout + two cycles
+    assert int(progress[-1]["env_steps"]) == 6 * 50
+    # No update before the buffer holds warmup_steps=200 transitions (after the first cycle).
+    assert progress[0]["loss_value"] == "nan" and progress[1]["loss_value"] != "nan"
     for key in hgg.PROGRESS_FIELDS:
         float(progress[-1][key])
     assert 0.0 <= float(progress[-1]["test_success"]) <= 1.0
@@ -59,14 +63,25 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
 
 
 def test_resume_continues_exactly(tmp_path):
-    straight = hgg.train(config("cycles=4", "checkpoint_every=1", f"out={tmp_path / 'a'}", "plots=false"))
+    straight = hgg.train(
+        config("cycles=4", "checkpoint_every=1", f"out={tmp_path / 'a'}", "plots=false")
+    )
     hgg.train(config("cycles=2", "checkpoint_every=1", f"out={tmp_path / 'b'}", "plots=false"))
     resumed = hgg.train(
-        config("cycles=4", "checkpoint_every=1", f"out={tmp_path / 'b'}", "resume=true", "plots=false")
+        config(
+            "cycles=4", "checkpoint_every=1", f"out={tmp_path / 'b'}", "resume=true", "plots=false"
+        )
     )
     a, b = rows(straight / "progress.csv"), rows(resumed / "progress.csv")
     assert [r["cycle"] for r in b] == ["0", "1", "2", "3"]
-    for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value", "env_steps"):
+    for key in (
+        "test_success",
+        "train_success",
+        "goal_distance",
+        "loss_actor",
+        "loss_value",
+        "env_steps",
+    ):
         assert [r[key] for r in a] == [r[key] for r in b], key
     assert len(rows(resumed / "proposals.csv")) == 4 * 3
 

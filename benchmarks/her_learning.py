@@ -1,0 +1,91 @@
+"""Learning check of the DDPG + HER backbone on the simulator's own tasks.
+
+Runs the recipe (``method=her``) on FetchReach-standard and FetchPush-standard
+and reports the first episode count at which test success (100 deterministic
+episodes on the target distribution) reached 0.5 and 0.9, and the best success.
+Progress CSVs go to ``results/her_learning/<task>/``; figures to
+``benchmarks/results.json`` under ``"her_learning"``.
+
+    python benchmarks/her_learning.py                      # both tasks
+    python benchmarks/her_learning.py --tasks FetchReach --cycles 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import hgg  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+DEFAULT_CYCLES = {"FetchReach": 6, "FetchPush": 30}
+
+
+def first_episode_reaching(rows, level):
+    for row in rows:
+        if float(row["test_success"]) >= level:
+            return int(row["episode"])
+    return None
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--tasks", nargs="+", default=list(DEFAULT_CYCLES), choices=list(DEFAULT_CYCLES)
+    )
+    parser.add_argument(
+        "--cycles", type=int, default=None, help="cycles of 50 episodes (default per task)"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+
+    results_path = ROOT / "benchmarks" / "results.json"
+    results = json.loads(results_path.read_text()) if results_path.exists() else {}
+    section = results.setdefault("her_learning", {})
+    for task in args.tasks:
+        cycles = args.cycles or DEFAULT_CYCLES[task]
+        out = ROOT / "results" / "her_learning" / task
+        overrides = [
+            f"task={task}",
+            "distribution=standard",
+            "method=her",
+            "prioritization=none",
+            "epochs=1",
+            f"cycles={cycles}",
+            f"seed={args.seed}",
+            f"threads={args.threads}",
+            f"out={out}",
+            "progress_bar=false",
+        ]
+        with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+            cfg = compose(config_name="hgg", overrides=overrides)
+        hgg.train(cfg)
+        with open(out / "progress.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        figures = {
+            "command": f"python recipes/hgg.py {' '.join(overrides)}",
+            "episodes": int(rows[-1]["episode"]),
+            "first_episode_success_0.5": first_episode_reaching(rows, 0.5),
+            "first_episode_success_0.9": first_episode_reaching(rows, 0.9),
+            "best_success": max(float(r["test_success"]) for r in rows),
+            "final_success": float(rows[-1]["test_success"]),
+            "seconds_per_cycle_median": sorted(float(r["cycle_time_s"]) for r in rows)[
+                len(rows) // 2
+            ],
+        }
+        section[f"{task}-standard"] = figures
+        print(task, json.dumps(figures, indent=1))
+        results_path.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+
+
+if __name__ == "__main__":
+    main()
