@@ -327,9 +327,9 @@ def train(cfg: Config) -> Path:
                 {
                     "cycle": cycle_index,
                     "env": i,
-                    **dict(zip(goal_fields, torch.cat([g, t]).tolist())),
+                    **dict(zip(goal_fields, torch.cat([g, t]).tolist(), strict=True)),
                 }
-                for i, (g, t) in enumerate(zip(goals, targets))
+                for i, (g, t) in enumerate(zip(goals, targets, strict=True))
             ],
         )
         for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
