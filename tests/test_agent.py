@@ -5,11 +5,13 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import DDPGLoss
 
 from torchrl_hgg.agent import (
     DDPGHERUpdater,
     HERDDPGLoss,
     HERExploration,
+    UpdateImplementation,
     make_actor_critic,
 )
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
@@ -126,10 +128,14 @@ def test_target_return_clipping(clip_return):
         assert target[0] > 0 and target[1] < -50
 
 
-def test_update_steps_networks_and_polyak_targets():
+@pytest.mark.parametrize("implementation", list(UpdateImplementation))
+def test_update_steps_networks_and_polyak_targets(implementation):
     ac, loss = make_agent()
     updater = DDPGHERUpdater(
-        loss, obs_normalizer=ac.obs_normalizer, goal_normalizer=ac.goal_normalizer
+        loss,
+        obs_normalizer=ac.obs_normalizer,
+        goal_normalizer=ac.goal_normalizer,
+        implementation=implementation,
     )
     actor_w = ac.actor.module.mlp[0].weight
     critic_w = ac.critic.module.mlp[0].weight
@@ -202,6 +208,7 @@ def test_bad_hyperparameters_raise(make, match):
         ({"actor_lr": 0.0}, "actor_lr"),
         ({"critic_lr": -1}, "critic_lr"),
         ({"polyak": 1.0}, "polyak"),
+        ({"implementation": "compiled"}, "'compiled'.*'loss_module', 'fused'"),
     ],
 )
 def test_bad_updater_hyperparameters_raise(kwargs, match):
@@ -210,6 +217,89 @@ def test_bad_updater_hyperparameters_raise(kwargs, match):
         DDPGHERUpdater(
             loss, obs_normalizer=ac.obs_normalizer, goal_normalizer=ac.goal_normalizer, **kwargs
         )
+
+
+def make_updater(implementation, **loss_kwargs):
+    ac, loss = make_agent(**loss_kwargs)
+    updater = DDPGHERUpdater(
+        loss,
+        obs_normalizer=ac.obs_normalizer,
+        goal_normalizer=ac.goal_normalizer,
+        implementation=implementation,
+    )
+    return ac, loss, updater
+
+
+def varied_batch(seed):
+    # Rewards beyond both return bounds (clipping matters), terminal rows (the
+    # bootstrap is masked), and goals tagged by the batch seed.
+    gen = torch.Generator().manual_seed(seed)
+    batch = make_batch(32, seed=seed, reward=torch.randint(-120, 20, (32, 1), generator=gen) / 2)
+    batch["next", "terminated"] = torch.rand(32, 1, generator=gen) < 0.25
+    batch["desired_goal"][:, 0] = seed
+    batch["next", "desired_goal"][:, 0] = seed
+    return batch
+
+
+def test_fused_update_equals_loss_module_update():
+    ref_ac, ref_loss, ref = make_updater("loss_module", action_l2=0.5)
+    ac, loss, fused = make_updater("fused", action_l2=0.5)
+    for step in range(8):
+        batch = varied_batch(step)
+        expected, got = ref.update(batch.clone()), fused.update(batch.clone())
+        assert set(got.keys()) == set(expected.keys())
+        for key in expected.keys():
+            torch.testing.assert_close(got[key], expected[key], atol=1e-6, rtol=1e-6)
+        if step == 0:
+            # Same gradients, each network's from its own loss only.
+            for mine, theirs in zip(
+                [*ac.actor.parameters(), *ac.critic.parameters()],
+                [*ref_ac.actor.parameters(), *ref_ac.critic.parameters()],
+                strict=True,
+            ):
+                torch.testing.assert_close(mine.grad, theirs.grad, atol=1e-7, rtol=1e-6)
+        if step % 3 == 2:
+            ref.update_target()
+            fused.update_target()
+        if step == 4:
+            # New statistics reach the targets of both paths.
+            data = TensorDict(observation=2 + torch.randn(50, 3), desired_goal=torch.randn(50, 2))
+            ref.update_normalizers(data)
+            fused.update_normalizers(data)
+    expected, got = ref_loss.state_dict(), loss.state_dict()
+    assert any(k.startswith("target_actor") for k in got) and got.keys() == expected.keys()
+    for key, value in expected.items():
+        torch.testing.assert_close(got[key], value, atol=1e-5, rtol=1e-5, msg=key)
+    # ...and the targets moved: the comparison is not between untouched copies.
+    key = "target_value_network_params.module.mlp.0.weight"
+    assert not torch.equal(got[key], make_agent()[1].state_dict()[key])
+
+
+def test_fused_update_reads_loaded_state():
+    # A run resumed from a checkpoint loads the loss module's state into a new
+    # fused updater: its target copies must see the loaded tensors.
+    ref_ac, ref_loss, ref = make_updater("loss_module")
+    for step in range(3):
+        ref.update(varied_batch(step))
+        ref.update_target()
+    ac, loss, fused = make_updater("fused")
+    loss.load_state_dict(ref_loss.state_dict())
+    fused.actor_optimizer.load_state_dict(ref.actor_optimizer.state_dict())
+    fused.critic_optimizer.load_state_dict(ref.critic_optimizer.state_dict())
+    batch = varied_batch(10)
+    expected, got = ref.update(batch.clone()), fused.update(batch.clone())
+    for key in ("loss_actor", "loss_value", "target_value"):
+        torch.testing.assert_close(got[key], expected[key], atol=1e-6, rtol=1e-6)
+
+
+def test_fused_update_needs_a_her_ddpg_loss():
+    ac = make_actor_critic(3, 2, 2, hidden_sizes=(8,))
+    plain = DDPGLoss(ac.actor, ac.critic, delay_actor=True)
+    kwargs = dict(obs_normalizer=ac.obs_normalizer, goal_normalizer=ac.goal_normalizer)
+    with pytest.raises(ValueError, match="implementation='loss_module'"):
+        DDPGHERUpdater(plain, implementation="fused", **kwargs)
+    updater = DDPGHERUpdater(plain, implementation="loss_module", **kwargs)
+    assert updater.implementation is UpdateImplementation.LOSS_MODULE
 
 
 def test_ddpg_her_learns_point_goal():

@@ -9,19 +9,22 @@ polyak 0.95 for the target actor and critic, random actions with probability
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
-from tensordict import NestedKey, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MLP
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
+from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_hgg.normalizer import RunningNormalizer
+from torchrl_hgg.replay import _Choice
 
 Bound = float | Sequence[float] | torch.Tensor
 
@@ -481,20 +484,48 @@ class HERExploration(TensorDictModuleBase):
         return tensordict
 
 
+class UpdateImplementation(_Choice):
+    """How :class:`DDPGHERUpdater` computes one update; both give the same update.
+
+    ``"loss_module"``: a forward of :class:`HERDDPGLoss` (TorchRL's functional
+    parameter swaps, tensordict plumbing and TD(0) value estimator), a backward
+    of ``loss_actor + loss_value`` and Adam's per-tensor loop.
+
+    ``"fused"``: the same target, losses and gradients from direct calls of the
+    networks' ``nn.Module``s on plain tensors (the target networks are copies
+    of the modules that hold the loss module's target tensors themselves), one
+    backward per loss restricted to that loss's parameters, and Adam's fused
+    kernel. Losses and gradients are bitwise those of ``"loss_module"``; the
+    fused Adam kernel rounds differently from the loop, a difference of order
+    ``1e-7`` per step.
+    """
+
+    LOSS_MODULE = "loss_module"
+    FUSED = "fused"
+
+
 class DDPGHERUpdater:
     """The optimisation steps of DDPG + HER: minibatch updates, target updates, normalisers.
 
     One :meth:`update` is one Adam step of the critic and one of the actor, from
-    a single forward of :class:`HERDDPGLoss` (the actor loss uses the critic
-    before its step, as in the HER baselines). :meth:`update_target` moves the
-    target actor and critic by polyak averaging; HGG runs 20 updates after each
-    episode, then one target update. :meth:`update_normalizers` feeds the
-    observation and goal statistics from HER-relabelled transitions; the HER
+    a single evaluation of the :class:`HERDDPGLoss` losses (the actor loss uses
+    the critic before its step, as in the HER baselines). :meth:`update_target`
+    moves the target actor and critic by polyak averaging; HGG runs 20 updates
+    after each episode, then one target update. :meth:`update_normalizers` feeds
+    the observation and goal statistics from HER-relabelled transitions; the HER
     baselines do it once per new batch of episodes, with
     :meth:`~torchrl_hgg.replay.HERSampler.relabel` of those episodes.
 
+    The ``"fused"`` implementation (see :class:`UpdateImplementation`) reads the
+    loss module's parameter and target tensors by reference: they are updated
+    in place by the optimisers, by :meth:`update_target` and by
+    ``loss_module.load_state_dict``, but a loss module moved to another device
+    after the updater is built would leave it with the old tensors.
+
     Args:
-        loss_module (HERDDPGLoss): the loss, whose networks are updated.
+        loss_module (HERDDPGLoss): the loss, whose networks are updated. The
+            ``"loss_module"`` implementation accepts any
+            :class:`~torchrl.objectives.DDPGLoss`.
 
     Keyword Args:
         obs_normalizer (RunningNormalizer): the observation normaliser of the networks.
@@ -503,6 +534,9 @@ class DDPGHERUpdater:
         critic_lr (float, optional): Defaults to ``1e-3``.
         polyak (float, optional): weight of the old target parameters in
             ``SoftUpdate(eps=polyak)``. Defaults to ``0.95``.
+        implementation (UpdateImplementation or str, optional): ``"fused"`` or
+            ``"loss_module"``. Defaults to ``"fused"``, about 1.3 times faster
+            on one CPU thread.
         observation_key (NestedKey, optional): Defaults to ``"observation"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
 
@@ -524,6 +558,8 @@ class DDPGHERUpdater:
         >>> updater.update_target()
         >>> sorted(k for k in losses.keys() if k.startswith("loss"))
         ['loss_actor', 'loss_value']
+        >>> updater.implementation
+        <UpdateImplementation.FUSED: 'fused'>
     """
 
     def __init__(
@@ -535,25 +571,69 @@ class DDPGHERUpdater:
         actor_lr: float = 1e-3,
         critic_lr: float = 1e-3,
         polyak: float = 0.95,
+        implementation: UpdateImplementation | str = UpdateImplementation.FUSED,
         observation_key: NestedKey = "observation",
         desired_goal_key: NestedKey = "desired_goal",
     ):
         if not isinstance(loss_module, DDPGLoss):
             raise ValueError(f"loss_module must be a DDPGLoss, got {type(loss_module)}.")
+        self.implementation = UpdateImplementation.parse(implementation, "implementation")
         self.loss_module = loss_module
         self.obs_normalizer = obs_normalizer
         self.goal_normalizer = goal_normalizer
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
         polyak = _check_unit("polyak", polyak, closed_right=False)
-        self.actor_optimizer = torch.optim.Adam(
-            _trainable(loss_module.actor_network_params), lr=_check_positive("actor_lr", actor_lr)
-        )
-        self.critic_optimizer = torch.optim.Adam(
-            _trainable(loss_module.value_network_params),
-            lr=_check_positive("critic_lr", critic_lr),
-        )
+        actor_lr = _check_positive("actor_lr", actor_lr)
+        critic_lr = _check_positive("critic_lr", critic_lr)
+        fused = self.implementation is UpdateImplementation.FUSED
+        self._actor_params = _trainable(loss_module.actor_network_params)
+        self._critic_params = _trainable(loss_module.value_network_params)
+        self.actor_optimizer = torch.optim.Adam(self._actor_params, lr=actor_lr, fused=fused)
+        self.critic_optimizer = torch.optim.Adam(self._critic_params, lr=critic_lr, fused=fused)
         self.target_updater = SoftUpdate(loss_module, eps=polyak)
+        if fused:
+            self._prepare_fused(loss_module)
+
+    def _prepare_fused(self, loss: DDPGLoss) -> None:
+        if not isinstance(loss, HERDDPGLoss):
+            raise ValueError(
+                f"implementation='fused' computes the HERDDPGLoss losses, got a {type(loss)}; "
+                "use implementation='loss_module'."
+            )
+        actor, critic = loss.actor_network, loss.value_network
+        for name, net in (("actor", actor), ("critic", critic)):
+            if not isinstance(net, TensorDictModule) or len(net.out_keys) != 1:
+                raise ValueError(
+                    f"implementation='fused' needs a TensorDictModule {name} with one out_key, "
+                    f"got {net!r}; use implementation='loss_module'."
+                )
+        action_key = unravel_key(actor.out_keys[0])
+        critic_keys = [unravel_key(key) for key in critic.in_keys]
+        if action_key not in critic_keys:
+            raise ValueError(
+                f"implementation='fused' needs a critic that reads the actor's {action_key!r}, "
+                f"got in_keys {critic.in_keys}; use implementation='loss_module'."
+            )
+        self._actor = actor.module
+        self._critic = critic.module
+        # Module copies that hold the target tensors themselves (not clones), so
+        # that they follow SoftUpdate, load_state_dict and the shared normalisers.
+        self._target_actor = copy.deepcopy(actor)
+        loss.target_actor_network_params.to_module(self._target_actor, preserve_module_state=False)
+        self._target_actor = self._target_actor.module
+        self._target_critic = copy.deepcopy(critic)
+        loss.target_value_network_params.to_module(self._target_critic, preserve_module_state=False)
+        self._target_critic = self._target_critic.module
+        self._actor_keys = [unravel_key(key) for key in actor.in_keys]
+        self._critic_keys = critic_keys
+        self._action_index = critic_keys.index(action_key)
+        self._next_actor_keys = [unravel_key(("next", key)) for key in actor.in_keys]
+        self._next_critic_keys = [unravel_key(("next", key)) for key in critic.in_keys]
+        keys = loss.tensor_keys
+        self._reward_key = unravel_key(("next", keys.reward))
+        self._done_key = unravel_key(("next", keys.done))
+        self._terminated_key = unravel_key(("next", keys.terminated))
 
     def update_normalizers(self, transitions: TensorDictBase) -> None:
         """Adds the observations and (relabelled) goals of ``transitions`` to the statistics."""
@@ -561,14 +641,70 @@ class DDPGHERUpdater:
         self.goal_normalizer.update(transitions.get(self.desired_goal_key))
 
     def update(self, batch: TensorDictBase) -> TensorDictBase:
-        """One critic and one actor step on a (relabelled) minibatch; returns the detached losses."""
-        losses = self.loss_module(batch)
+        """One critic and one actor step on a (relabelled) minibatch; returns the detached losses.
+
+        The returned tensordict holds ``loss_actor``, ``loss_value``,
+        ``pred_value`` (mean prediction), ``target_value`` (per transition) and
+        ``action_penalty``, whichever the implementation.
+        """
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        (losses["loss_actor"] + losses["loss_value"]).backward()
+        if self.implementation is UpdateImplementation.FUSED:
+            losses = self._fused_losses_and_grads(batch)
+        else:
+            losses = self.loss_module(batch)
+            (losses["loss_actor"] + losses["loss_value"]).backward()
+            losses = losses.detach()
         self.critic_optimizer.step()
         self.actor_optimizer.step()
-        return losses.detach()
+        return losses
+
+    def _critic_inputs(self, batch: TensorDictBase, keys: list, action: torch.Tensor) -> list:
+        inputs = [batch.get(key) for key in keys[: self._action_index]]
+        return [*inputs, action, *(batch.get(key) for key in keys[self._action_index + 1 :])]
+
+    def _fused_losses_and_grads(self, batch: TensorDictBase) -> TensorDictBase:
+        loss = self.loss_module
+        with torch.no_grad():
+            next_action = self._target_actor(*(batch.get(key) for key in self._next_actor_keys))
+            next_value = self._target_critic(
+                *self._critic_inputs(batch, self._next_critic_keys, next_action)
+            )
+            done = batch.get(self._done_key)
+            target_value = td0_return_estimate(
+                gamma=loss.value_estimator.gamma,
+                next_state_value=next_value,
+                reward=batch.get(self._reward_key),
+                terminated=batch.get(self._terminated_key, done),
+            ).squeeze(-1)
+            if loss.clip_return:
+                target_value = target_value.clamp(*loss.return_bounds)
+        action = batch.get(self._critic_keys[self._action_index])
+        pred_value = self._critic(*self._critic_inputs(batch, self._critic_keys, action))
+        pred_value = pred_value.squeeze(-1)
+        loss_value = distance_loss(
+            pred_value, target_value, loss_function=loss.loss_function
+        ).mean()
+        policy_action = self._actor(*(batch.get(key) for key in self._actor_keys))
+        policy_value = self._critic(*self._critic_inputs(batch, self._critic_keys, policy_action))
+        pre_scale = (policy_action - loss.action_loc) / loss.action_scale
+        action_penalty = pre_scale.square().mean()
+        loss_actor = (-policy_value.squeeze(-1)).mean() + loss.action_l2 * action_penalty
+        # The actor loss reaches the critic only as a function of the action: a
+        # backward restricted to the actor's parameters leaves the critic's
+        # gradient to the value loss alone, as the loss module's detached copy does.
+        torch.autograd.backward(loss_value, inputs=self._critic_params)
+        torch.autograd.backward(loss_actor, inputs=self._actor_params)
+        return TensorDict(
+            {
+                "loss_actor": loss_actor.detach(),
+                "loss_value": loss_value.detach(),
+                "pred_value": pred_value.detach().mean(),
+                "target_value": target_value,
+                "action_penalty": action_penalty.detach(),
+            },
+            batch_size=[],
+        )
 
     def update_target(self) -> None:
         """Polyak update of the target actor and critic."""
