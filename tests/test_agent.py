@@ -303,9 +303,10 @@ def test_fused_update_needs_a_her_ddpg_loss():
 
 
 def test_ddpg_her_learns_point_goal():
-    # The default PointGoalEnv goal lies 10 full-speed steps from the start, beyond
-    # what random exploration reaches: plain HER does not solve it (the far-goal
-    # case HGG targets). Goals within ~0.6 of the start exercise the backbone.
+    # A light protocol keeps this test short (4 updates per episode, one target
+    # update per 10 episodes, where the paper runs 20 and 1); under it the default
+    # goal, 10 full-speed steps away, is not reached in this budget, while goals
+    # within ~0.6 of the start exercise the whole backbone.
     task = {"goal_center": (-0.2, 0.0), "spread": 0.15}
     torch.manual_seed(0)
     env = make_point_env(num_envs=10, seed=0, **task)

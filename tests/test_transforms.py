@@ -1,12 +1,14 @@
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
-from torchrl.envs.utils import check_env_specs, step_mdp
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type, step_mdp
 
+from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, HERExploration, make_actor_critic
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
+from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.testing import make_point_env, point_reward_fn
 from torchrl_hgg.transforms import HGGTransform
 
@@ -230,3 +232,55 @@ def test_custom_keys():
     td = env.reset()
     assert isinstance(td["hgg"], TensorDict)
     assert not torch.equal(td["hgg", "target"], td["desired_goal"])
+
+
+def test_hgg_learns_the_far_point_goal():
+    """DDPG + HER exploring toward HGG's goals reaches the far targets of PointGoalEnv."""
+    torch.manual_seed(0)
+    envs = 10
+    env = make_point_env(num_envs=envs, seed=0)
+    test_env = make_point_env(num_envs=100, seed=1)
+    nets = make_actor_critic(2, 2, 2, hidden_sizes=(64, 64, 64))
+    updater = DDPGHERUpdater(
+        HERDDPGLoss(nets.actor, nets.critic),
+        obs_normalizer=nets.obs_normalizer,
+        goal_normalizer=nets.goal_normalizer,
+    )
+    sampler = HERSampler(point_reward_fn())
+    buffer = TrajectoryReplayBuffer(sampler=sampler, capacity=10_000, batch_size=256)
+    buffer.set_rng(torch.Generator().manual_seed(0))
+    pool = TrajectoryPool(200)
+    proposer = HGGGoalProposer(
+        nets.actor,
+        nets.critic,
+        pool,
+        d_max=1.2,
+        goal_noise_std=0.05,
+        generator=torch.Generator().manual_seed(0),
+    )
+    env.append_transform(HGGTransform(proposer, point_reward_fn()))
+    explore = TensorDictSequential(nets.actor, HERExploration())
+    success, goal_distance = [], []
+    for cycle in range(40):
+        with torch.no_grad():
+            episodes = env.rollout(20, explore, break_when_any_done=False)
+        goal_distance.append(
+            float((episodes["desired_goal"] - episodes["target_goal"]).norm(dim=-1).mean())
+        )
+        buffer.extend(episodes)
+        updater.update_normalizers(sampler.relabel(episodes))
+        for _ in range(envs):
+            for _ in range(10):
+                updater.update(buffer.sample())
+            updater.update_target()
+        pool.add(episodes)
+        if cycle % 5 == 4:
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                test = test_env.rollout(20, nets.actor, break_when_any_done=False)
+            success.append(float(test["next", "is_success"][:, -1].float().mean()))
+            if success[-1] >= 0.9:
+                break
+    assert success[0] < 0.9, success  # learnt, not given
+    assert success[-1] >= 0.9, success
+    # The exploration goals started between start and target, then closed in on the targets.
+    assert max(goal_distance[1:5]) > 0.2 and goal_distance[-1] < 0.15, goal_distance
