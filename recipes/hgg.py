@@ -74,7 +74,7 @@ class Config:
     cycles: int = 20
     episodes: int = 50  # per cycle; K, the number of targets matched at once
     eval_episodes: int = 100
-    warmup_steps: int = 10_000  # env steps collected before the first update
+    warmup_steps: int = 10_000  # env steps of random actions before the first update
     # DDPG + HER
     buffer_size: int = 10_000  # trajectories
     batch_size: int = 256
@@ -272,15 +272,17 @@ def train(cfg: Config) -> Path:
         cycle_start = time.perf_counter()
         epoch, cycle = divmod(cycle_index, cfg.cycles)
 
-        # Explore: K envs reset on targets; HGG's transform swaps in its goals.
+        # Explore: K envs reset on targets; HGG's transform swaps in its goals. Until
+        # the buffer holds warmup_steps transitions, actions are uniformly random and
+        # no update runs (as in the authors' code).
+        policy = behaviour if len(buffer) * horizon >= cfg.warmup_steps else None
         with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-            rollout = train_env.rollout(horizon, behaviour, break_when_any_done=False)
+            rollout = train_env.rollout(horizon, policy, break_when_any_done=False)
         env_steps += rollout.numel()
         buffer.extend(rollout)
         updater.update_normalizers(sampler.relabel(rollout))
 
-        # Learn: 20 minibatches per episode, then one target update (appendix C.1),
-        # once the buffer holds warmup_steps transitions (as the authors' code does).
+        # Learn: 20 minibatches per episode, then one target update (appendix C.1).
         losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
         if len(buffer) * horizon >= cfg.warmup_steps:
             losses = []

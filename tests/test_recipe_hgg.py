@@ -48,7 +48,7 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
     assert [int(r["cycle"]) for r in progress] == [0, 1]
     assert [int(r["episode"]) for r in progress] == [3, 6]
     assert int(progress[-1]["env_steps"]) == 6 * 50
-    # No update before the buffer holds warmup_steps=200 transitions (after the first cycle).
+    # Random actions and no update until the buffer holds warmup_steps=200 transitions.
     assert progress[0]["loss_value"] == "nan" and progress[1]["loss_value"] != "nan"
     for key in hgg.PROGRESS_FIELDS:
         float(progress[-1][key])

@@ -181,7 +181,7 @@ def energy_by_loop(ag, kind="position", height_index=2, clip=0.5, dt=0.04, g=9.8
                 ag[t][:3] if kind == "pose" else ag[t],
                 ag[t + 1][:3] if kind == "pose" else ag[t + 1],
             )
-            e += g * m * (float(pos[height_index]) - float(ag[0][height_index]))
+            e += g * m * (float(nxt[height_index]) - float(ag[0][height_index]))
             e += (
                 0.5
                 * m
@@ -193,7 +193,8 @@ def energy_by_loop(ag, kind="position", height_index=2, clip=0.5, dt=0.04, g=9.8
                 d = (b - a + math.pi) % (2 * math.pi) - math.pi
                 e += 0.5 * (d / dt) ** 2
         energies.append(e)
-    return sum(min(max(energies[t] - energies[t - 1], 0.0), clip) for t in range(1, horizon))
+    previous = [0.0] + energies[:-1]
+    return sum(min(max(e - p, 0.0), clip) for e, p in zip(energies, previous, strict=True))
 
 
 def euler(q):
@@ -223,9 +224,19 @@ def test_energy_matches_loop(kind):
 
 def test_energy_clipping_and_potential():
     ag = torch.zeros(1, 4, 3)
-    ag[0, 2:, 2] = 0.1  # lifted 10 cm at step 2: E = [0, 3.125, 0.981]
+    ag[0, 2:, 2] = 0.1  # lifted 10 cm at step 2: E = [0, 4.106, 0.981]
     assert TrajectoryEnergy()(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(0.5)
-    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(3.125)
+    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(
+        3.125 + 0.981, abs=1e-3
+    )
+
+
+def test_free_fall_gains_no_energy():
+    dt, g = 0.04, 9.81
+    t = torch.arange(12.0) * dt
+    ag = torch.zeros(1, 12, 3)
+    ag[0, :, 2] = 1.0 - 0.5 * g * t**2  # dropped from rest
+    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() < 0.05
     # a height of 2 (no potential) on 2-D goals
     assert TrajectoryEnergy(height_index=None)(ag[:, :-1, :2], ag[:, 1:, :2]).item() == 0
 

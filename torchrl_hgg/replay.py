@@ -95,14 +95,18 @@ class TrajectoryEnergy:
     """Energy of trajectories of achieved goals, for energy-based prioritisation.
 
     Reference: Zhao & Tresp, "Energy-Based Hindsight Experience Prioritization",
-    CoRL 2018, with the constants of the HGG authors' code. With achieved goals
-    ``ag_0 .. ag_T`` of a ``T``-step trajectory, ``v_t = (ag_{t+1} - ag_t) / dt`` and
-    ``z_t`` the height coordinate of ``ag_t``, the energy at step ``t = 0 .. T-1`` is
+    CoRL 2018, with the constants and indexing of the HGG authors' code. With
+    achieved goals ``ag_0 .. ag_T`` of a ``T``-step trajectory,
+    ``v_t = (ag_{t+1} - ag_t) / dt`` and ``z_t`` the height coordinate of ``ag_t``,
+    the energy after step ``t = 0 .. T-1`` is
 
-    ``E_t = gravity * mass * (z_t - z_0) + 0.5 * mass * ||v_t||^2 (+ 0.5 * ||omega_t||^2)``
+    ``E_t = gravity * mass * (z_{t+1} - z_0) + 0.5 * mass * ||v_t||^2 (+ 0.5 * ||omega_t||^2)``
 
-    and the trajectory energy is ``sum_{t=1}^{T-1} clip(E_t - E_{t-1}, 0, clip_energy)``:
-    only energy gains count, each capped so that a simulator glitch cannot dominate.
+    and the trajectory energy is
+    ``clip(E_0, 0, c) + sum_{t=1}^{T-1} clip(E_t - E_{t-1}, 0, c)`` with
+    ``c = clip_energy``: only energy gains count (a falling object, which trades
+    height for speed, gains nothing), each capped so that a simulator glitch
+    cannot dominate.
     For orientation goals ``omega_t`` is the finite-difference rate of the Euler
     angles of the quaternion ``(w, x, y, z)``; each angle difference is wrapped to
     ``[-pi, pi)`` so that crossing the ``+-pi`` seam does not read as a full spin.
@@ -125,7 +129,7 @@ class TrajectoryEnergy:
         >>> energy = TrajectoryEnergy()
         >>> ag = torch.zeros(1, 4, 3)  # one 3-step trajectory: ag_0 .. ag_3
         >>> ag[0, 2:, 2] = 0.1  # the object is lifted by 10 cm at step 2
-        >>> energy(ag[:, :-1], ag[:, 1:])  # E = [0, 3.125, 0.981]: gain 3.125 capped
+        >>> energy(ag[:, :-1], ag[:, 1:])  # E = [0, 4.106, 0.981]: gain 4.106 capped
         tensor([0.5000])
     """
 
@@ -188,13 +192,15 @@ class TrajectoryEnergy:
             velocity = (next_position - position) / self.dt
             energy = energy + 0.5 * self.mass * velocity.square().sum(-1)
             if self.height_index is not None:
-                height = position[..., self.height_index]
-                energy = energy + self.gravity * self.mass * (height - height[..., :1])
+                start = position[..., :1, self.height_index]
+                height = next_position[..., self.height_index]
+                energy = energy + self.gravity * self.mass * (height - start)
         if quat is not None:
             turn = _quaternion_to_euler(next_quat) - _quaternion_to_euler(quat)
             turn = torch.remainder(turn + torch.pi, 2 * torch.pi) - torch.pi
             energy = energy + 0.5 * (turn / self.dt).square().sum(-1)
-        gains = energy.diff(dim=-1).clamp(0.0, self.clip_energy)
+        gains = energy.diff(dim=-1, prepend=torch.zeros_like(energy[..., :1]))
+        gains = gains.clamp(0.0, self.clip_energy)
         return gains.sum(-1).to(achieved_goal.dtype)
 
     def __repr__(self) -> str:
