@@ -535,8 +535,9 @@ class DDPGHERUpdater:
         polyak (float, optional): weight of the old target parameters in
             ``SoftUpdate(eps=polyak)``. Defaults to ``0.95``.
         implementation (UpdateImplementation or str, optional): ``"fused"`` or
-            ``"loss_module"``. Defaults to ``"fused"``, about 1.3 times faster
-            on one CPU thread.
+            ``"loss_module"``. Defaults to ``"fused"``: for Fetch-sized 3x256
+            networks and minibatches of 256, 1.25 to 1.3 times faster on one
+            CPU thread (``benchmarks/ddpg_update.py``, ``benchmarks/cycle.py``).
         observation_key (NestedKey, optional): Defaults to ``"observation"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
 
