@@ -497,7 +497,17 @@ class UpdateImplementation(_Choice):
     backward per loss restricted to that loss's parameters, and Adam's fused
     kernel. Losses and gradients are bitwise those of ``"loss_module"``; the
     fused Adam kernel rounds differently from the loop, a difference of order
-    ``1e-7`` per step.
+    ``1e-7`` per step, which a long run amplifies as it would any rounding
+    change (another thread count or BLAS build): runs differ as two seeds do,
+    not in distribution.
+
+    Examples:
+        >>> UpdateImplementation("fused")
+        <UpdateImplementation.FUSED: 'fused'>
+        >>> UpdateImplementation.parse("compiled", "implementation")
+        Traceback (most recent call last):
+        ...
+        ValueError: Unknown implementation 'compiled'; allowed: 'loss_module', 'fused'.
     """
 
     LOSS_MODULE = "loss_module"
