@@ -498,8 +498,7 @@ class UpdateImplementation(_Choice):
     kernel. Losses and gradients are bitwise those of ``"loss_module"``; the
     fused Adam kernel rounds differently from the loop, a difference of order
     ``1e-7`` per step, which a long run amplifies as it would any rounding
-    change (another thread count or BLAS build): runs differ as two seeds do,
-    not in distribution.
+    change (another thread count or BLAS build).
 
     Examples:
         >>> UpdateImplementation("fused")
