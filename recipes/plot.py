@@ -4,6 +4,7 @@ Usage::
 
     python recipes/plot.py curves RUN_DIR [RUN_DIR ...] --out success.png
     python recipes/plot.py goals RUN_DIR --out goals.png
+    python recipes/plot.py table RUN_DIR [RUN_DIR ...] --at 500 1000 1500 2000
 
 ``curves`` groups runs by method (``hgg``/``her`` plus ``+EBP`` when energy
 prioritisation is on) and draws the median test success over seeds with the
@@ -76,8 +77,31 @@ def plot_curves(run_dirs: list[Path], out: Path, column: str = "test_success", t
     plt.close(fig)
 
 
+def success_table(run_dirs: list[Path], at: list[int]) -> str:
+    """Markdown table: per method, median [20th, 80th percentile] of test success at
+    the given episode counts, seeds, and the median wall-clock seconds per cycle."""
+    header = "| method | seeds | " + " | ".join(f"{n} ep." for n in at) + " | s / cycle |"
+    lines = [header, "|" + " --- |" * (len(at) + 3)]
+    curves = curves_by_method(run_dirs)
+    times = curves_by_method(run_dirs, column="cycle_time_s")
+    for label, (episodes, values) in sorted(curves.items()):
+        cells = []
+        for n in at:
+            column = np.flatnonzero(episodes == n)
+            if len(column) == 0:
+                cells.append("n/a")
+                continue
+            seeds = values[:, column[0]]
+            low, median, high = np.percentile(seeds, [20, 50, 80])
+            cells.append(f"{median:.2f} [{low:.2f}, {high:.2f}]")
+        seconds = np.median(times[label][1])
+        lines.append(f"| {label} | {len(values)} | " + " | ".join(cells) + f" | {seconds:.1f} |")
+    return "\n".join(lines)
+
+
 def plot_goals(run_dir: Path, out: Path):
-    proposals = read_csv(run_dir / "proposals.csv")
+    path = run_dir / "proposals.csv"
+    proposals = read_csv(path) if path.exists() else {}
     progress = read_csv(run_dir / "progress.csv")
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
     if proposals:
@@ -118,7 +142,13 @@ def main(argv=None):
     goals = sub.add_parser("goals", help="proposed goals and their distance to targets")
     goals.add_argument("run", type=Path)
     goals.add_argument("--out", type=Path, default=Path("goals.png"))
+    table = sub.add_parser("table", help="markdown table of success at given episode counts")
+    table.add_argument("runs", nargs="+", type=Path)
+    table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
     args = parser.parse_args(argv)
+    if args.command == "table":
+        print(success_table([r for r in args.runs if (r / "progress.csv").exists()], args.at))
+        return
     if args.command == "curves":
         missing = [str(r) for r in args.runs if not (r / "progress.csv").exists()]
         if missing:

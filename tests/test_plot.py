@@ -1,0 +1,56 @@
+"""Plots and tables over seeds: grouping by method, median and 20-80% band."""
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+
+import plot  # noqa: E402
+
+
+def fake_run(root, name, method, prioritization, success):
+    run = root / name
+    run.mkdir()
+    (run / "config.yaml").write_text(
+        yaml.safe_dump({"method": method, "prioritization": prioritization})
+    )
+    with open(run / "progress.csv", "w", newline="") as f:
+        writer = csv.DictWriter(
+            f, fieldnames=["episode", "test_success", "cycle_time_s", "goal_distance"]
+        )
+        writer.writeheader()
+        for i, value in enumerate(success):
+            writer.writerow(
+                {
+                    "episode": 500 * (i + 1),
+                    "test_success": value,
+                    "cycle_time_s": 10 + i,
+                    "goal_distance": 0.3,
+                }
+            )
+    return run
+
+
+def test_curves_group_by_method_and_table_reports_median_band(tmp_path):
+    runs = [
+        fake_run(tmp_path, f"hgg{seed}", "hgg", "energy", [0.0, 0.1 * seed, 0.2 * seed])
+        for seed in range(5)
+    ]
+    runs.append(fake_run(tmp_path, "her0", "her", "none", [0.0, 0.0, 0.0]))
+    curves = plot.curves_by_method(runs)
+    assert set(curves) == {"HGG+EBP", "HER"}
+    episodes, values = curves["HGG+EBP"]
+    assert episodes.tolist() == [500, 1000, 1500] and values.shape == (5, 3)
+    table = plot.success_table(runs, [1000, 1500, 2000])
+    row = next(line for line in table.splitlines() if line.startswith("| HGG+EBP"))
+    low, median, high = np.percentile([0.0, 0.2, 0.4, 0.6, 0.8], [20, 50, 80])
+    assert f"{median:.2f} [{low:.2f}, {high:.2f}]" in row and "n/a" in row
+    plot.plot_curves(runs, tmp_path / "success.png")
+    plot.plot_goals(runs[0], tmp_path / "goals.png")  # no proposals.csv: the distance panel only
+    assert (tmp_path / "success.png").stat().st_size > 0 and (
+        tmp_path / "goals.png"
+    ).stat().st_size > 0
