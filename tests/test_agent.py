@@ -284,12 +284,20 @@ def test_fused_update_reads_loaded_state():
         ref.update_target()
     ac, loss, fused = make_updater("fused")
     loss.load_state_dict(ref_loss.state_dict())
-    fused.actor_optimizer.load_state_dict(ref.actor_optimizer.state_dict())
-    fused.critic_optimizer.load_state_dict(ref.critic_optimizer.state_dict())
-    batch = varied_batch(10)
-    expected, got = ref.update(batch.clone()), fused.update(batch.clone())
-    for key in ("loss_actor", "loss_value", "target_value"):
-        torch.testing.assert_close(got[key], expected[key], atol=1e-6, rtol=1e-6)
+    # Deep copies, as a checkpoint gives: loaded optimiser states share tensors.
+    fused.load_state_dict(copy.deepcopy(ref.state_dict()))
+    for optimizer in (fused.actor_optimizer, fused.critic_optimizer):
+        assert all(group["fused"] for group in optimizer.param_groups)
+    for step in range(10, 12):
+        batch = varied_batch(step)
+        expected, got = ref.update(batch.clone()), fused.update(batch.clone())
+        for key in ("loss_actor", "loss_value", "target_value"):
+            torch.testing.assert_close(got[key], expected[key], atol=1e-6, rtol=1e-6)
+    # ...and the other way round: the loss-module updater keeps its per-tensor loop.
+    ref.load_state_dict(copy.deepcopy(fused.state_dict()))
+    assert not any(group["fused"] for group in ref.actor_optimizer.param_groups)
+    state = ref.critic_optimizer.state_dict()["state"]
+    assert int(state[0]["step"]) == 5  # 3 + 2 steps, carried over from the saved state
 
 
 def test_fused_update_needs_a_her_ddpg_loss():

@@ -720,6 +720,40 @@ class DDPGHERUpdater:
         """Polyak update of the target actor and critic."""
         self.target_updater.step()
 
+    def state_dict(self) -> dict:
+        """The two optimisers' states, as ``"actor_optimizer"`` and ``"critic_optimizer"``.
+
+        The networks and their targets are in ``loss_module.state_dict()``.
+        """
+        return {
+            "actor_optimizer": self.actor_optimizer.state_dict(),
+            "critic_optimizer": self.critic_optimizer.state_dict(),
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Loads the ``"actor_optimizer"`` and ``"critic_optimizer"`` entries of ``state_dict``.
+
+        States saved by either implementation load into either; the Adam kernel
+        stays this updater's (``torch.optim.Optimizer.load_state_dict`` alone
+        would take the saved one).
+
+        Examples:
+            >>> actor, critic, obs_norm, goal_norm = make_actor_critic(2, 2, 2, hidden_sizes=(8,))
+            >>> saved = DDPGHERUpdater(HERDDPGLoss(actor, critic), obs_normalizer=obs_norm,
+            ...     goal_normalizer=goal_norm, implementation="loss_module").state_dict()
+            >>> updater = DDPGHERUpdater(HERDDPGLoss(actor, critic), obs_normalizer=obs_norm,
+            ...                          goal_normalizer=goal_norm)
+            >>> updater.load_state_dict(saved)
+            >>> updater.actor_optimizer.param_groups[0]["fused"]
+            True
+        """
+        fused = self.implementation is UpdateImplementation.FUSED
+        for name in ("actor_optimizer", "critic_optimizer"):
+            optimizer = getattr(self, name)
+            optimizer.load_state_dict(state_dict[name])
+            for group in optimizer.param_groups:
+                group["fused"] = fused
+
 
 def _trainable(params: TensorDictBase) -> list[nn.Parameter]:
     return [p for p in params.values(include_nested=True, leaves_only=True) if p.requires_grad]
