@@ -66,6 +66,7 @@ def make_agent(cfg, env: EnvBase):
         actor_lr=cfg.actor_lr,
         critic_lr=cfg.critic_lr,
         polyak=cfg.polyak,
+        implementation=cfg.update_implementation,
     )
     exploration = HERExploration(
         action_low=low, action_high=high, noise_std=cfg.noise_eps, random_eps=cfg.random_eps

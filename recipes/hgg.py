@@ -53,7 +53,7 @@ from factories import (  # noqa: E402
 )
 from plot import plot_curves, plot_goals  # noqa: E402
 
-from torchrl_hgg import DISTRIBUTIONS, TASKS, env_id  # noqa: E402
+from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id  # noqa: E402
 from torchrl_hgg.envs.tasks import GOAL_KINDS  # noqa: E402
 
 METHODS = ("hgg", "her")
@@ -90,6 +90,7 @@ class Config:
     noise_eps: float = 0.2
     hidden_size: int = 256
     hidden_layers: int = 3
+    update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
     # HGG
     hgg_c: float = 3.0
     hgg_L: float = 5.0
@@ -122,6 +123,7 @@ def check_config(cfg: Config) -> None:
     choice("method", METHODS)
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
+    choice("update_implementation", [m.value for m in UpdateImplementation])
     for name in (
         "epochs",
         "cycles",
@@ -226,8 +228,7 @@ def train(cfg: Config) -> Path:
             "env_steps": env_steps,
             "elapsed": elapsed,
             "loss_module": loss_module.state_dict(),
-            "actor_optimizer": updater.actor_optimizer.state_dict(),
-            "critic_optimizer": updater.critic_optimizer.state_dict(),
+            **updater.state_dict(),
             "buffer": buffer.state_dict(),
             "transform": transform.state_dict() if transform is not None else None,
             "rng": {
@@ -243,8 +244,7 @@ def train(cfg: Config) -> Path:
     if cfg.resume:
         state = torch.load(out / "checkpoint.pt", weights_only=False)
         loss_module.load_state_dict(state["loss_module"])
-        updater.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        updater.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        updater.load_state_dict(state)
         buffer.load_state_dict(state["buffer"])
         if transform is not None:
             transform.load_state_dict(state["transform"])

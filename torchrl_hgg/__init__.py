@@ -14,6 +14,7 @@ from torchrl_hgg.agent import (
     DDPGHERUpdater,
     HERDDPGLoss,
     HERExploration,
+    UpdateImplementation,
     make_actor_critic,
 )
 from torchrl_hgg.distances import estimate_goal_diameter, euclidean_distance
@@ -38,6 +39,7 @@ __all__ = [
     "TrajectoryEnergy",
     "TrajectoryPool",
     "TrajectoryReplayBuffer",
+    "UpdateImplementation",
     "assignment_distance",
     "bipartite_matching",
     "env_id",
