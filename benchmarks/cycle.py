@@ -32,7 +32,6 @@ Run: .venv/bin/python benchmarks/cycle.py [--cycles 2]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -54,6 +53,7 @@ from factories import (  # noqa: E402
     seed_everything,
 )
 from hgg import Config, evaluate  # noqa: E402
+from results_file import merge_results  # noqa: E402
 
 from torchrl_hgg.agent import DDPGHERUpdater  # noqa: E402
 
@@ -184,8 +184,7 @@ def main():
             f"  {name}: updates loss_module / fused {r['updates_loss_module_over_fused']:.2f}x,"
             f" cycle {r['cycle_loss_module_over_fused']:.2f}x"
         )
-    path = Path(__file__).with_name("results.json")
-    data = json.loads(path.read_text()) if path.exists() else {}
+    data = {}
     data["cycle"] = {
         "task": "FetchPush-interval",
         "episodes_per_cycle": 50,
@@ -202,7 +201,7 @@ def main():
             name: {key: round(value, 3) for key, value in r.items()} for name, r in ratios.items()
         },
     }
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_results(data)
 
 
 if __name__ == "__main__":

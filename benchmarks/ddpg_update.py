@@ -24,12 +24,11 @@ Run: .venv/bin/python benchmarks/ddpg_update.py [--compile]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
-from pathlib import Path
 
 import torch
+from results_file import merge_results  # noqa: E402
 from tensordict import TensorDict
 
 from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, UpdateImplementation, make_actor_critic
@@ -237,8 +236,7 @@ def main():
     print(
         f"  Adam steps of actor + critic: per-tensor loop {adam_loop:.3f} ms, fused {adam_fused:.3f} ms"
     )
-    path = Path(__file__).with_name("results.json")
-    data = json.loads(path.read_text()) if path.exists() else {}
+    data = {}
     data["ddpg_update"] = {
         "batch_size": BATCH,
         "mlp": "3x256 ReLU",
@@ -270,7 +268,7 @@ def main():
             f"  torch.compile: {compiled['compile_s']} s to compile; {compiled['compiled_ms']} ms"
             f" vs eager fused {compiled['fused_ms']} ms ({compiled['compiled_over_fused']}x)"
         )
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_results(data)
 
 
 if __name__ == "__main__":

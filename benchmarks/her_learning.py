@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import hgg  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from results_file import load_results, merge_results  # noqa: E402
 
 DEFAULT_CYCLES = {"FetchReach": 6, "FetchPush": 30}
 
@@ -48,9 +49,7 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
 
-    results_path = ROOT / "benchmarks" / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.exists() else {}
-    section = results.setdefault("her_learning", {})
+    section = load_results().get("her_learning", {})
     for task in args.tasks:
         cycles = args.cycles or DEFAULT_CYCLES[task]
         out = ROOT / "results" / "her_learning" / task
@@ -84,7 +83,7 @@ def main(argv=None):
         }
         section[f"{task}-standard"] = figures
         print(task, json.dumps(figures, indent=1))
-        results_path.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
+        merge_results({"her_learning": section})
 
 
 if __name__ == "__main__":

@@ -11,12 +11,11 @@ Run: .venv/bin/python benchmarks/her_sampler.py
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
-from pathlib import Path
 
 import torch
+from results_file import merge_results  # noqa: E402
 from tensordict import TensorDict
 
 import torchrl_hgg  # noqa: F401  (registers the Fetch envs)
@@ -111,8 +110,7 @@ def main():
     print(f"  HERSampler (energy):         {results['energy']:8.3f} ms")
     print(f"  per-sample Python loop:      {naive:8.3f} ms")
     print(f"  speed-up:                    {ratio:8.1f} x")
-    path = Path(__file__).with_name("results.json")
-    data = json.loads(path.read_text()) if path.exists() else {}
+    data = {}
     data["her_sampler"] = {
         "batch_size": BATCH,
         "capacity": CAPACITY,
@@ -123,7 +121,7 @@ def main():
         "naive_loop_ms": round(naive, 4),
         "speedup": round(ratio, 1),
     }
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_results(data)
 
 
 if __name__ == "__main__":

@@ -19,11 +19,11 @@ import json
 import math
 import statistics
 import time
-from pathlib import Path
 
 import networkx as nx
 import numpy as np
 import torch
+from results_file import merge_results  # noqa: E402
 from scipy.optimize import linear_sum_assignment
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -33,7 +33,6 @@ from torchrl_hgg.matching import _exact_integer_weights, bipartite_matching
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
 
-RESULTS = Path(__file__).with_name("results.json")
 K, N = 50, 1000
 OBS, GOAL, ACTION, HORIZON = 25, 3, 4, 50
 
@@ -168,15 +167,12 @@ def bench_proposer(repeats: int = 5) -> dict:
 
 def main() -> None:
     torch.set_num_threads(1)
-    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results = {}
     results["matching"] = {**bench_matching(), "threads": 1}
     print("matching:", json.dumps(results["matching"], indent=2))
     results["proposer"] = {**bench_proposer(), "threads": 1}
     print("proposer:", json.dumps(results["proposer"], indent=2))
-    # Re-read so keys other scripts wrote meanwhile survive.
-    merged = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    merged.update(matching=results["matching"], proposer=results["proposer"])
-    RESULTS.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
+    merge_results(results)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ Run: .venv/bin/python benchmarks/overlap.py [--repeats 2]
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -34,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
 from her_sampler import fetch_sized_episodes  # noqa: E402
 from hgg import evaluate  # noqa: E402
+from results_file import merge_results  # noqa: E402
 
 from torchrl_hgg import make_env, make_reward_fn  # noqa: E402
 from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, make_actor_critic  # noqa: E402
@@ -112,8 +112,7 @@ def main():
             f"   evaluation {statistics.median(eval_s[order]):6.2f}"
         )
     print(f"  sequential / overlapped: {ratio:.2f}x")
-    path = Path(__file__).with_name("results.json")
-    data = json.loads(path.read_text()) if path.exists() else {}
+    data = {}
     data["overlap"] = {
         "updates": UPDATES,
         "eval_episodes": EVAL_EPISODES,
@@ -130,7 +129,7 @@ def main():
         },
         "sequential_over_overlapped": round(ratio, 3),
     }
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_results(data)
 
 
 if __name__ == "__main__":

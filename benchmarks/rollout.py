@@ -19,15 +19,14 @@ Run: .venv/bin/python benchmarks/rollout.py
 from __future__ import annotations
 
 import cProfile
-import json
 import pstats
 import statistics
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from results_file import merge_results  # noqa: E402
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -150,8 +149,7 @@ def main():
     print("  torchrl / tensordict functions with the most own time:")
     for name, seconds in own:
         print(f"  {100 * seconds / total:5.1f}%  {name}")
-    path = Path(__file__).with_name("results.json")
-    data = json.loads(path.read_text()) if path.exists() else {}
+    data = {}
     data["rollout"] = {
         "num_envs": K,
         "horizon": HORIZON,
@@ -164,7 +162,7 @@ def main():
         "torchrl_policy_over_raw_policy": round(policy_ratio, 3),
         "profile_shares": {name: round(share, 3) for name, share in parts.items()},
     }
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_results(data)
 
 
 if __name__ == "__main__":

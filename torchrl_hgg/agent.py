@@ -23,31 +23,10 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value.functional import td0_return_estimate
 
+from torchrl_hgg._validation import Choice, check_positive, check_positive_int, check_unit
 from torchrl_hgg.normalizer import RunningNormalizer
-from torchrl_hgg.replay import _Choice
 
 Bound = float | Sequence[float] | torch.Tensor
-
-
-def _check_positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a positive number, got {value!r}.")
-    return float(value)
-
-
-def _check_dim(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    return value
-
-
-def _check_unit(name: str, value, *, closed_right: bool = True) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    ok = ok and 0 <= value and (value <= 1 if closed_right else value < 1)
-    if not ok:
-        interval = "[0, 1]" if closed_right else "[0, 1)"
-        raise ValueError(f"{name} must be a number in {interval}, got {value!r}.")
-    return float(value)
 
 
 def _bounds(low: Bound, high: Bound, action_dim: int | None = None):
@@ -116,7 +95,7 @@ class GoalConditionedActor(nn.Module):
         hidden_sizes: Sequence[int] = (256, 256, 256),
     ):
         super().__init__()
-        action_dim = _check_dim("action_dim", action_dim)
+        action_dim = check_positive_int("action_dim", action_dim)
         self.obs_normalizer = obs_normalizer
         self.goal_normalizer = goal_normalizer
         loc, scale = _bounds(action_low, action_high, action_dim)
@@ -175,7 +154,7 @@ class GoalConditionedCritic(nn.Module):
         hidden_sizes: Sequence[int] = (256, 256, 256),
     ):
         super().__init__()
-        action_dim = _check_dim("action_dim", action_dim)
+        action_dim = check_positive_int("action_dim", action_dim)
         self.obs_normalizer = obs_normalizer
         self.goal_normalizer = goal_normalizer
         loc, scale = _bounds(action_low, action_high, action_dim)
@@ -262,9 +241,11 @@ def make_actor_critic(
         >>> actor.module.obs_normalizer is critic.module.obs_normalizer is obs_norm
         True
     """
-    obs_normalizer = RunningNormalizer(_check_dim("obs_dim", obs_dim), eps=norm_eps, clip=norm_clip)
+    obs_normalizer = RunningNormalizer(
+        check_positive_int("obs_dim", obs_dim), eps=norm_eps, clip=norm_clip
+    )
     goal_normalizer = RunningNormalizer(
-        _check_dim("goal_dim", goal_dim), eps=norm_eps, clip=norm_clip
+        check_positive_int("goal_dim", goal_dim), eps=norm_eps, clip=norm_clip
     )
     net_kwargs = dict(action_low=action_low, action_high=action_high, hidden_sizes=hidden_sizes)
     actor = TensorDictModule(
@@ -344,7 +325,7 @@ class HERDDPGLoss(DDPGLoss):
         action_key: NestedKey = "action",
         loss_function: str = "l2",
     ):
-        gamma = _check_unit("gamma", gamma, closed_right=False)
+        gamma = check_unit("gamma", gamma, closed_right=False)
         if isinstance(action_l2, bool) or not isinstance(action_l2, (int, float)) or action_l2 < 0:
             raise ValueError(f"action_l2 must be a non-negative number, got {action_l2!r}.")
         if loss_function not in ("l1", "l2", "smooth_l1"):
@@ -466,7 +447,7 @@ class HERExploration(TensorDictModuleBase):
         if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or noise_std < 0:
             raise ValueError(f"noise_std must be a non-negative number, got {noise_std!r}.")
         self.noise_std = float(noise_std)
-        self.random_eps = _check_unit("random_eps", random_eps)
+        self.random_eps = check_unit("random_eps", random_eps)
         loc, scale = _bounds(action_low, action_high)
         self.register_buffer("action_loc", loc)
         self.register_buffer("action_scale", scale)
@@ -484,7 +465,7 @@ class HERExploration(TensorDictModuleBase):
         return tensordict
 
 
-class UpdateImplementation(_Choice):
+class UpdateImplementation(Choice):
     """How :class:`DDPGHERUpdater` computes one update; both give the same update.
 
     ``"loss_module"``: a forward of :class:`HERDDPGLoss` (TorchRL's functional
@@ -593,9 +574,9 @@ class DDPGHERUpdater:
         self.goal_normalizer = goal_normalizer
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
-        polyak = _check_unit("polyak", polyak, closed_right=False)
-        actor_lr = _check_positive("actor_lr", actor_lr)
-        critic_lr = _check_positive("critic_lr", critic_lr)
+        polyak = check_unit("polyak", polyak, closed_right=False)
+        actor_lr = check_positive("actor_lr", actor_lr)
+        critic_lr = check_positive("critic_lr", critic_lr)
         fused = self.implementation is UpdateImplementation.FUSED
         self._actor_params = _trainable(loss_module.actor_network_params)
         self._critic_params = _trainable(loss_module.value_network_params)

@@ -10,7 +10,6 @@ relabelled goals and rewards in a handful of vectorised tensor operations.
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -19,20 +18,12 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import Sampler, Storage
 
+from torchrl_hgg._validation import Choice, check_positive, check_positive_int, check_unit
+
 RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-class _Choice(str, Enum):
-    @classmethod
-    def parse(cls, value, name: str):
-        try:
-            return cls(value)
-        except ValueError:
-            allowed = ", ".join(repr(m.value) for m in cls)
-            raise ValueError(f"Unknown {name} {value!r}; allowed: {allowed}.") from None
-
-
-class HERStrategy(_Choice):
+class HERStrategy(Choice):
     """Which achieved goal replaces the desired goal of a relabelled transition.
 
     ``"future"``: the goal achieved after a uniformly drawn step ``t' in {t+1, ..., T}``
@@ -44,7 +35,7 @@ class HERStrategy(_Choice):
     FINAL = "final"
 
 
-class Prioritization(_Choice):
+class Prioritization(Choice):
     """How trajectories are drawn: ``"none"`` (uniformly over transitions) or
     ``"energy"`` (proportionally to the trajectory energy, Zhao & Tresp 2018)."""
 
@@ -52,7 +43,7 @@ class Prioritization(_Choice):
     ENERGY = "energy"
 
 
-class GoalKind(_Choice):
+class GoalKind(Choice):
     """What the achieved goal is, for :class:`TrajectoryEnergy`.
 
     ``"position"``: a Cartesian position (potential + linear kinetic energy);
@@ -63,24 +54,6 @@ class GoalKind(_Choice):
     POSITION = "position"
     QUATERNION = "quaternion"
     POSE = "pose"
-
-
-def _check_fraction(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
-        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}.")
-    return float(value)
-
-
-def _check_positive(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{name} must be a positive number, got {value!r}.")
-    return float(value)
-
-
-def _check_positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}.")
-    return value
 
 
 def _quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
@@ -155,10 +128,10 @@ class TrajectoryEnergy:
                 f"height_index must index the 3 position coordinates of a pose goal, got {height_index!r}."
             )
         self.height_index = None if self.goal_kind is GoalKind.QUATERNION else height_index
-        self.clip_energy = _check_positive("clip_energy", clip_energy)
-        self.dt = _check_positive("dt", dt)
-        self.gravity = _check_positive("gravity", gravity)
-        self.mass = _check_positive("mass", mass)
+        self.clip_energy = check_positive("clip_energy", clip_energy)
+        self.dt = check_positive("dt", dt)
+        self.gravity = check_positive("gravity", gravity)
+        self.mass = check_positive("mass", mass)
 
     def __call__(
         self, achieved_goal: torch.Tensor, next_achieved_goal: torch.Tensor
@@ -293,7 +266,7 @@ class HERSampler(Sampler):
         if not callable(reward_fn):
             raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
         self.reward_fn = reward_fn
-        self.her_ratio = _check_fraction("her_ratio", her_ratio)
+        self.her_ratio = check_unit("her_ratio", her_ratio)
         self.strategy = HERStrategy.parse(strategy, "strategy")
         self.prioritization = Prioritization.parse(prioritization, "prioritization")
         if energy_fn is not None and not callable(energy_fn):
@@ -387,7 +360,7 @@ class HERSampler(Sampler):
         }
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[tuple[torch.Tensor, ...], dict]:
-        _check_positive_int("batch_size", batch_size)
+        check_positive_int("batch_size", batch_size)
         horizon = self._check_storage(storage)
         num_stored = len(storage)
         next_achieved = self._leaf(storage, self.next_achieved_goal_key)
@@ -511,8 +484,8 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         device: torch.device | str = "cpu",
         **kwargs,
     ):
-        self.capacity = _check_positive_int("capacity", capacity)
-        _check_positive_int("batch_size", batch_size)
+        self.capacity = check_positive_int("capacity", capacity)
+        check_positive_int("batch_size", batch_size)
         if not isinstance(sampler, Sampler):
             raise ValueError(f"sampler must be a torchrl Sampler, got {sampler!r}.")
         super().__init__(
