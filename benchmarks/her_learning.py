@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -48,11 +49,12 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
+    os.chdir(ROOT)  # the recipe's paths and the recorded command are relative to the repository
 
     section = load_results().get("her_learning", {})
     for task in args.tasks:
         cycles = args.cycles or DEFAULT_CYCLES[task]
-        out = ROOT / "results" / "her_learning" / task
+        out = Path("results") / "her_learning" / task
         overrides = [
             f"task={task}",
             "distribution=standard",
