@@ -8,6 +8,7 @@ Progress CSVs go to ``results/her_learning/<task>/``; figures to
 
     python benchmarks/her_learning.py                      # both tasks
     python benchmarks/her_learning.py --tasks FetchReach --cycles 6
+    python benchmarks/her_learning.py --tasks FetchPush --cycles 80 --resume   # extend a run
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ def main(argv=None):
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--resume", action="store_true", help="continue each task's run from its checkpoint"
+    )
     args = parser.parse_args(argv)
     os.chdir(ROOT)  # the recipe's paths and the recorded command are relative to the repository
 
