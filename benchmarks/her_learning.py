@@ -71,6 +71,8 @@ def main(argv=None):
             f"out={out}",
             "progress_bar=false",
         ]
+        if args.resume:
+            overrides.append("resume=true")
         with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
             cfg = compose(config_name="hgg", overrides=overrides)
         hgg.train(cfg)
