@@ -147,9 +147,36 @@ def check_config(cfg: Config) -> None:
             f"prioritization='energy' needs position or quaternion goals; {cfg.task} has "
             f"{GOAL_KINDS[cfg.task]} goals: use prioritization=none."
         )
-    if cfg.resume and not (Path(cfg.out) / "checkpoint.pt").exists():
-        raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
+    if cfg.resume:
+        if not (Path(cfg.out) / "checkpoint.pt").exists():
+            raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
+        saved = yaml.safe_load((Path(cfg.out) / "config.yaml").read_text())
+        changed = [
+            f"{key}: {saved.get(key)!r} -> {getattr(cfg, key)!r}"
+            for key in RESUME_FIXED
+            if saved.get(key) != getattr(cfg, key)
+        ]
+        if changed:
+            raise ValueError(
+                "resume=true continues the run in place; these settings differ from the "
+                f"checkpoint's: {'; '.join(changed)}."
+            )
 
+
+# What a resumed run must share with its checkpoint (the budget and I/O may change).
+RESUME_FIXED = (
+    "task",
+    "distribution",
+    "method",
+    "prioritization",
+    "seed",
+    "episodes",
+    "eval_episodes",
+    "buffer_size",
+    "hidden_size",
+    "hidden_layers",
+    "pool_size",
+)
 
 PROGRESS_FIELDS = [
     "epoch",

@@ -84,6 +84,8 @@ def test_resume_continues_exactly(tmp_path):
     ):
         assert [r[key] for r in a] == [r[key] for r in b], key
     assert len(rows(resumed / "proposals.csv")) == 4 * 3
+    with pytest.raises(ValueError, match="episodes: 3 -> 4"):
+        hgg.check_config(config("cycles=5", "episodes=4", f"out={resumed}", "resume=true"))
 
 
 @pytest.mark.parametrize(
