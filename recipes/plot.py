@@ -77,12 +77,13 @@ def plot_curves(run_dirs: list[Path], out: Path, column: str = "test_success", t
     plt.close(fig)
 
 
-def success_table(run_dirs: list[Path], at: list[int]) -> str:
-    """Markdown table: per method, median [20th, 80th percentile] of test success at
-    the given episode counts, seeds, and the median wall-clock seconds per cycle."""
+def success_table(run_dirs: list[Path], at: list[int], column: str = "test_success") -> str:
+    """Markdown table: per method, median [20th, 80th percentile] over seeds of
+    ``column`` (test success by default) at the given episode counts, the number
+    of seeds, and the median wall-clock seconds per cycle."""
     header = "| method | seeds | " + " | ".join(f"{n} ep." for n in at) + " | s / cycle |"
     lines = [header, "|" + " --- |" * (len(at) + 3)]
-    curves = curves_by_method(run_dirs)
+    curves = curves_by_method(run_dirs, column)
     times = curves_by_method(run_dirs, column="cycle_time_s")
     for label, (episodes, values) in sorted(curves.items()):
         cells = []
@@ -145,9 +146,11 @@ def main(argv=None):
     table = sub.add_parser("table", help="markdown table of success at given episode counts")
     table.add_argument("runs", nargs="+", type=Path)
     table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
+    table.add_argument("--column", default="test_success")
     args = parser.parse_args(argv)
     if args.command == "table":
-        print(success_table([r for r in args.runs if (r / "progress.csv").exists()], args.at))
+        runs = [r for r in args.runs if (r / "progress.csv").exists()]
+        print(success_table(runs, args.at, args.column))
         return
     if args.command == "curves":
         missing = [str(r) for r in args.runs if not (r / "progress.csv").exists()]
