@@ -56,6 +56,30 @@ def _init_like_baselines(mlp: nn.Module) -> nn.Module:
     return mlp
 
 
+def _setup_goal_network(
+    net: nn.Module, obs_normalizer, goal_normalizer, action_dim, action_low, action_high
+) -> int:
+    """The state actor and critic share: the normalisers and the action bounds."""
+    action_dim = check_positive_int("action_dim", action_dim)
+    net.obs_normalizer = obs_normalizer
+    net.goal_normalizer = goal_normalizer
+    loc, scale = _bounds(action_low, action_high, action_dim)
+    net.register_buffer("action_loc", loc)
+    net.register_buffer("action_scale", scale)
+    return action_dim
+
+
+def _baselines_mlp(in_features: int, out_features: int, hidden_sizes: Sequence[int]) -> nn.Module:
+    return _init_like_baselines(
+        MLP(
+            in_features=in_features,
+            out_features=out_features,
+            num_cells=list(hidden_sizes),
+            activation_class=nn.ReLU,
+        )
+    )
+
+
 class GoalConditionedActor(nn.Module):
     """Deterministic policy ``pi(o, g)``: normalised inputs, an MLP and a scaled tanh.
 
@@ -95,19 +119,11 @@ class GoalConditionedActor(nn.Module):
         hidden_sizes: Sequence[int] = (256, 256, 256),
     ):
         super().__init__()
-        action_dim = check_positive_int("action_dim", action_dim)
-        self.obs_normalizer = obs_normalizer
-        self.goal_normalizer = goal_normalizer
-        loc, scale = _bounds(action_low, action_high, action_dim)
-        self.register_buffer("action_loc", loc)
-        self.register_buffer("action_scale", scale)
-        self.mlp = _init_like_baselines(
-            MLP(
-                in_features=obs_normalizer.size + goal_normalizer.size,
-                out_features=action_dim,
-                num_cells=list(hidden_sizes),
-                activation_class=nn.ReLU,
-            )
+        action_dim = _setup_goal_network(
+            self, obs_normalizer, goal_normalizer, action_dim, action_low, action_high
+        )
+        self.mlp = _baselines_mlp(
+            obs_normalizer.size + goal_normalizer.size, action_dim, hidden_sizes
         )
 
     def forward(self, observation: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
@@ -154,19 +170,11 @@ class GoalConditionedCritic(nn.Module):
         hidden_sizes: Sequence[int] = (256, 256, 256),
     ):
         super().__init__()
-        action_dim = check_positive_int("action_dim", action_dim)
-        self.obs_normalizer = obs_normalizer
-        self.goal_normalizer = goal_normalizer
-        loc, scale = _bounds(action_low, action_high, action_dim)
-        self.register_buffer("action_loc", loc)
-        self.register_buffer("action_scale", scale)
-        self.mlp = _init_like_baselines(
-            MLP(
-                in_features=obs_normalizer.size + goal_normalizer.size + action_dim,
-                out_features=1,
-                num_cells=list(hidden_sizes),
-                activation_class=nn.ReLU,
-            )
+        action_dim = _setup_goal_network(
+            self, obs_normalizer, goal_normalizer, action_dim, action_low, action_high
+        )
+        self.mlp = _baselines_mlp(
+            obs_normalizer.size + goal_normalizer.size + action_dim, 1, hidden_sizes
         )
 
     def forward(
