@@ -259,3 +259,19 @@ def test_bad_targets():
         proposer.propose(torch.zeros(0, 3), torch.zeros(0, 3))
     with pytest.raises(ValueError, match="must match"):
         proposer.propose(torch.zeros(2, 2), torch.zeros(2, 3))
+
+
+def test_goal_dimension_must_match_the_pool():
+    actor = TensorDictModule(lambda o, g: g, ["observation", "desired_goal"], ["action"])
+    critic = TensorDictModule(
+        lambda o, g, a: torch.zeros(*o.shape[:-1], 1),
+        ["observation", "desired_goal", "action"],
+        ["state_action_value"],
+    )
+    pool = TrajectoryPool()
+    pool.extend(torch.rand(3, 5, 2), initial_observation=torch.rand(3, 2))
+    proposer = HGGGoalProposer(actor, critic, pool, d_max=1.0)
+    with pytest.raises(
+        ValueError, match="targets' goals have 3 dimensions, the pool's trajectories 2"
+    ):
+        proposer.propose(torch.zeros(2, 3), torch.zeros(2, 3))

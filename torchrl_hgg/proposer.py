@@ -238,6 +238,11 @@ class HGGGoalProposer:
             return desired_goal.clone()
         data = self.pool.trajectories()
         achieved_goals = data["achieved_goals"]
+        if achieved_goals.shape[-1] != desired_goal.shape[-1]:
+            raise ValueError(
+                f"the targets' goals have {desired_goal.shape[-1]} dimensions, the pool's "
+                f"trajectories {achieved_goals.shape[-1]}: they must match."
+            )
         device = achieved_goals.device
         values = self.trajectory_values(achieved_goals, data["initial_observation"])
         cost, step = self.cost_matrix(
