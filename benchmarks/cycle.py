@@ -44,6 +44,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
+from evaluation import evaluate  # noqa: E402
 from factories import (  # noqa: E402
     episode_length,
     make_agent,
@@ -52,7 +53,7 @@ from factories import (  # noqa: E402
     make_goal_proposal,
     seed_everything,
 )
-from hgg import Config, evaluate  # noqa: E402
+from hgg import Config  # noqa: E402
 from results_file import merge_results  # noqa: E402
 
 from torchrl_hgg.agent import DDPGHERUpdater  # noqa: E402

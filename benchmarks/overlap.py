@@ -31,8 +31,8 @@ import torch.multiprocessing as mp
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 
+from evaluation import evaluate  # noqa: E402
 from her_sampler import fetch_sized_episodes  # noqa: E402
-from hgg import evaluate  # noqa: E402
 from results_file import merge_results  # noqa: E402
 
 from torchrl_hgg import make_env, make_reward_fn  # noqa: E402
@@ -51,7 +51,7 @@ def evaluation_worker(conn) -> None:
     while (state := conn.recv()) is not None:
         actor.load_state_dict(state)
         start = time.perf_counter()
-        success = evaluate(env, actor, HORIZON)
+        success, _ = evaluate(env, actor, HORIZON)
         conn.send((success, time.perf_counter() - start))
     env.close()
 

@@ -23,12 +23,15 @@ ENERGY_CLIP = {"position": 0.5, "quaternion": 2.5}
 
 
 def make_envs(cfg):
-    """The K exploration envs and the evaluation envs on the target distribution."""
-    train_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.episodes, seed=cfg.seed)
-    eval_env = make_env(
-        cfg.task, cfg.distribution, num_envs=cfg.eval_episodes, seed=cfg.seed + 1_000_003
-    )
+    """The exploration envs (one rollout batch) and the evaluation envs on the targets."""
+    train_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.rollout_batch, seed=cfg.seed)
+    eval_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.eval_episodes, seed=eval_seed(cfg))
     return train_env, eval_env
+
+
+def eval_seed(cfg) -> int:
+    # Test episodes draw from their own stream, apart from the exploration envs'.
+    return cfg.seed + 1_000_003
 
 
 def env_dims(env: EnvBase) -> tuple[int, int, int, torch.Tensor, torch.Tensor]:

@@ -3,8 +3,9 @@
 Ren et al., "Exploration via Hindsight Goal Generation", NeurIPS 2019. Every
 cycle resets K envs on the target distribution, lets HGG pick one exploration
 goal per env (a min-cost matching between targets and past trajectories,
-scored by the critic) or keeps the targets (HER), rolls out the K episodes in
-one batch, stores them, runs 20 DDPG+HER minibatch updates per episode, and
+scored by the critic) or keeps the targets (HER), rolls out the K episodes
+(in one batch, or in batches of ``rollout_batch`` each followed by its
+updates), stores them, runs 20 DDPG+HER minibatch updates per episode, and
 evaluates the deterministic policy on the target distribution.
 
     python recipes/hgg.py                              # HGG+EBP on FetchPush-interval
@@ -26,6 +27,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import hydra
 import numpy as np
@@ -41,9 +43,11 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from evaluation import Evaluator  # noqa: E402
 from factories import (  # noqa: E402
     env_rng_states,
     episode_length,
+    eval_seed,
     make_agent,
     make_buffer,
     make_envs,
@@ -72,7 +76,11 @@ class Config:
     # Protocol (appendix C.1; DESIGN.md): epochs x cycles x K episodes
     epochs: int = 20
     cycles: int = 20
-    episodes: int = 50  # per cycle; K, the number of targets matched at once
+    episodes: int = 50  # per cycle (K)
+    # Episodes rolled out together (None: all K). A cycle runs K / rollout_batch
+    # rollouts, each with one matching of its targets and followed by its
+    # 20 x rollout_batch updates; the authors' code trains after every episode.
+    rollout_batch: Optional[int] = None  # noqa: UP045 (OmegaConf reads typing.Optional)
     eval_episodes: int = 100
     warmup_steps: int = 10_000  # env steps of random actions before the first update
     # DDPG + HER
@@ -102,6 +110,9 @@ class Config:
     checkpoint_every: int = 5  # cycles
     resume: bool = False
     threads: int = 1
+    # Run each cycle's test episodes in a worker process while the next cycle
+    # trains (same figures; uses a second core, off when runs share the cores).
+    background_eval: bool = True
     progress_bar: bool = True
     plots: bool = True
 
@@ -124,10 +135,13 @@ def check_config(cfg: Config) -> None:
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
     choice("update_implementation", [m.value for m in UpdateImplementation])
+    if cfg.rollout_batch is None:
+        cfg.rollout_batch = cfg.episodes
     for name in (
         "epochs",
         "cycles",
         "episodes",
+        "rollout_batch",
         "eval_episodes",
         "batch_size",
         "buffer_size",
@@ -140,6 +154,11 @@ def check_config(cfg: Config) -> None:
     ):
         if getattr(cfg, name) < 1:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}.")
+    if cfg.episodes % cfg.rollout_batch:
+        raise ValueError(
+            f"rollout_batch must divide episodes; got rollout_batch={cfg.rollout_batch}, "
+            f"episodes={cfg.episodes}."
+        )
     if cfg.warmup_steps < 0:
         raise ValueError(f"warmup_steps must be >= 0, got {cfg.warmup_steps}.")
     if cfg.prioritization == "energy" and GOAL_KINDS[cfg.task] not in ("position", "quaternion"):
@@ -154,7 +173,8 @@ def check_config(cfg: Config) -> None:
         changed = [
             f"{key}: {saved.get(key)!r} -> {getattr(cfg, key)!r}"
             for key in RESUME_FIXED
-            if saved.get(key) != getattr(cfg, key)
+            # Runs saved before a key existed ran with its default.
+            if key in saved and saved[key] != getattr(cfg, key)
         ]
         if changed:
             raise ValueError(
@@ -171,6 +191,7 @@ RESUME_FIXED = (
     "prioritization",
     "seed",
     "episodes",
+    "rollout_batch",
     "eval_episodes",
     "buffer_size",
     "hidden_size",
@@ -184,6 +205,7 @@ PROGRESS_FIELDS = [
     "episode",
     "env_steps",
     "test_success",
+    "test_goal_distance",
     "train_success",
     "goal_distance",
     "loss_actor",
@@ -223,13 +245,6 @@ def save_checkpoint(path: Path, state: dict) -> None:
     os.replace(tmp, path)
 
 
-def evaluate(eval_env, actor, horizon: int) -> float:
-    """Success rate at the last step of deterministic episodes on the target distribution."""
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = eval_env.rollout(horizon, actor, break_when_any_done=False)
-    return rollout["next", "is_success"][:, -1].float().mean().item()
-
-
 def train(cfg: Config) -> Path:
     check_config(cfg)
     out = Path(cfg.out)
@@ -247,6 +262,20 @@ def train(cfg: Config) -> Path:
     if cfg.method == "hgg":
         pool, proposer, transform = make_goal_proposal(cfg, nets, train_env, eval_env)
     behaviour = TensorDictSequential(nets.actor, exploration)
+    evaluator = Evaluator(
+        eval_env,
+        nets.actor,
+        horizon,
+        env_spec=dict(
+            task=cfg.task,
+            distribution=cfg.distribution,
+            num_envs=cfg.eval_episodes,
+            seed=eval_seed(cfg),
+            hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
+        ),
+        background=cfg.background_eval,
+        threads=cfg.threads,
+    )
     logger = CSVLogger(exp_name="logs", log_dir=str(out))
 
     def checkpoint_state(cycle_index: int, env_steps: int, elapsed: float) -> dict:
@@ -263,7 +292,7 @@ def train(cfg: Config) -> Path:
                 "numpy": np.random.get_state(),
                 "python": random.getstate(),
                 "train_env": env_rng_states(train_env),
-                "eval_env": env_rng_states(eval_env),
+                "eval_env": evaluator.rng_states(),
             },
         }
 
@@ -279,7 +308,7 @@ def train(cfg: Config) -> Path:
         np.random.set_state(state["rng"]["numpy"])
         random.setstate(state["rng"]["python"])
         set_env_rng_states(train_env, state["rng"]["train_env"])
-        set_env_rng_states(eval_env, state["rng"]["eval_env"])
+        evaluator.set_rng_states(state["rng"]["eval_env"])
         start_cycle, env_steps, elapsed = state["cycle_index"], state["env_steps"], state["elapsed"]
         for name in ("progress.csv", "proposals.csv"):
             truncate_csv(out / name, lambda row: int(row["cycle"]) < start_cycle)
@@ -295,86 +324,113 @@ def train(cfg: Config) -> Path:
         disable=not cfg.progress_bar,
         desc=f"{cfg.method}{'+EBP' if cfg.prioritization == 'energy' else ''} {cfg.task}",
     )
+
+    def complete(row: dict) -> dict:
+        row["test_success"], row["test_goal_distance"] = evaluator.result()
+        return row
+
+    def write_progress(row: dict) -> None:
+        append_rows(out / "progress.csv", PROGRESS_FIELDS, [row])
+        for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
+            logger.log_scalar(key, row[key], step=row["episode"])
+        bar.set_postfix(
+            success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}"
+        )
+
+    pending = None  # a row whose test episodes are still running in the worker
     for cycle_index in bar:
         cycle_start = time.perf_counter()
         epoch, cycle = divmod(cycle_index, cfg.cycles)
 
-        # Explore: K envs reset on targets; HGG's transform swaps in its goals. Until
-        # the buffer holds warmup_steps transitions, actions are uniformly random and
-        # no update runs (as in the authors' code).
-        policy = behaviour if len(buffer) * horizon >= cfg.warmup_steps else None
-        with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-            rollout = train_env.rollout(horizon, policy, break_when_any_done=False)
-        env_steps += rollout.numel()
-        buffer.extend(rollout)
-        updater.update_normalizers(sampler.relabel(rollout))
+        rollouts, losses = [], []
+        for _ in range(cfg.episodes // cfg.rollout_batch):
+            # Explore: envs reset on targets; HGG's transform swaps in its goals. Until
+            # the buffer holds warmup_steps transitions, actions are uniformly random
+            # and no update runs (as in the authors' code).
+            warm = len(buffer) * horizon >= cfg.warmup_steps
+            with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+                rollout = train_env.rollout(
+                    horizon, behaviour if warm else None, break_when_any_done=False
+                )
+            rollout = rollout.reshape(-1, horizon)  # one env has no batch dimension
+            env_steps += rollout.numel()
+            buffer.extend(rollout)
+            updater.update_normalizers(sampler.relabel(rollout))
 
-        # Learn: 20 minibatches per episode, then one target update (appendix C.1).
-        losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
-        if len(buffer) * horizon >= cfg.warmup_steps:
-            losses = []
-            for _ in range(cfg.episodes):
-                for _ in range(cfg.updates_per_episode):
-                    losses.append(updater.update(buffer.sample()))
-                updater.update_target()
+            # Learn: 20 minibatches per episode, then one target update (appendix C.1).
+            if len(buffer) * horizon >= cfg.warmup_steps:
+                for _ in range(cfg.rollout_batch):
+                    for _ in range(cfg.updates_per_episode):
+                        losses.append(updater.update(buffer.sample()))
+                    updater.update_target()
+            if pool is not None:
+                pool.add(rollout)
+            rollouts.append(rollout)
+        rollout = torch.cat(rollouts)
+        if not losses:
+            losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
         losses = torch.stack(losses).mean()
 
-        if pool is not None:
-            pool.add(rollout)
-        test_success = evaluate(eval_env, nets.actor, horizon)
-
-        # Log
+        # Log the exploration now; the test figures once the evaluation is in.
         first = rollout[:, 0]
         targets = first.get("target_goal", first["desired_goal"])
         goals = first["desired_goal"]
-        cycle_time = time.perf_counter() - cycle_start
-        elapsed += cycle_time
         row = {
             "epoch": epoch,
             "cycle": cycle_index,
             "episode": (cycle_index + 1) * cfg.episodes,
             "env_steps": env_steps,
-            "test_success": test_success,
             # Success on the targets, whatever goal the episode explored toward.
             "train_success": _target_success(rollout, targets, sampler.reward_fn),
             "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
             "loss_actor": losses["loss_actor"].item(),
             "loss_value": losses["loss_value"].item(),
             "pool_size": len(pool) if pool is not None else 0,
-            "cycle_time_s": cycle_time,
-            "time_s": elapsed,
         }
-        append_rows(out / "progress.csv", PROGRESS_FIELDS, [row])
-        goal_dim = goals.shape[-1]
-        goal_fields = [f"goal_{d}" for d in range(goal_dim)] + [
-            f"target_{d}" for d in range(goal_dim)
-        ]
-        append_rows(
-            out / "proposals.csv",
-            ["cycle", "env"] + goal_fields,
-            [
-                {
-                    "cycle": cycle_index,
-                    "env": i,
-                    **dict(zip(goal_fields, torch.cat([g, t]).tolist(), strict=True)),
-                }
-                for i, (g, t) in enumerate(zip(goals, targets, strict=True))
-            ],
-        )
-        for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
-            logger.log_scalar(key, row[key], step=row["episode"])
-        bar.set_postfix(success=f"{test_success:.2f}", goal_dist=f"{row['goal_distance']:.3f}")
+        write_proposals(out / "proposals.csv", cycle_index, goals, targets)
 
-        if (cycle_index + 1) % cfg.checkpoint_every == 0 or cycle_index + 1 == total_cycles:
+        # Evaluate: in place, or in the worker while the next cycle trains. A
+        # checkpoint waits for its cycle's evaluation, so it holds every row.
+        if pending is not None:
+            write_progress(complete(pending))
+        evaluator.submit()
+        checkpoint_now = (cycle_index + 1) % cfg.checkpoint_every == 0 or (
+            cycle_index + 1 == total_cycles
+        )
+        if checkpoint_now or not cfg.background_eval:
+            complete(row)
+        cycle_time = time.perf_counter() - cycle_start
+        elapsed += cycle_time
+        row.update(cycle_time_s=cycle_time, time_s=elapsed)
+        pending = None if "test_success" in row else row
+        if pending is None:
+            write_progress(row)
+        if checkpoint_now:
             save_checkpoint(
                 out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed)
             )
 
     bar.close()
+    evaluator.close()
     if cfg.plots:
         plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
         plot_goals(out, out / "goals.png")
     return out
+
+
+def write_proposals(path: Path, cycle_index: int, goals, targets) -> None:
+    """One row per episode: its exploration goal and its target."""
+    goal_dim = goals.shape[-1]
+    fields = [f"goal_{d}" for d in range(goal_dim)] + [f"target_{d}" for d in range(goal_dim)]
+    rows = [
+        {
+            "cycle": cycle_index,
+            "env": i,
+            **dict(zip(fields, torch.cat([g, t]).tolist(), strict=True)),
+        }
+        for i, (g, t) in enumerate(zip(goals, targets, strict=True))
+    ]
+    append_rows(path, ["cycle", "env", *fields], rows)
 
 
 def _target_success(rollout: TensorDict, targets: torch.Tensor, reward_fn) -> float:

@@ -5,7 +5,9 @@
 
 Each run goes to ``ROOT/<method>-s<seed>`` with one thread. A run whose
 ``progress.csv`` already has every cycle is skipped and one with a checkpoint is
-resumed, so the same command continues an interrupted sweep. At the end
+resumed, so the same command continues an interrupted sweep. When the runs
+fill the cores (2 x --parallel > cores) they evaluate in place
+(``background_eval=false``) unless told otherwise. At the end
 ``ROOT/success.png`` compares the methods (median and 20-80% band over seeds).
 """
 
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import subprocess
 import sys
 import time
@@ -56,6 +59,10 @@ def main(argv=None):
     if args.parallel < 1:
         parser.error(f"--parallel must be >= 1, got {args.parallel}")
     total = expected_cycles(args.overrides)
+    # Runs sharing the cores gain nothing from a background evaluation worker.
+    shared = args.parallel * 2 > (os.cpu_count() or 1)
+    if shared and not any(o.startswith("background_eval=") for o in args.overrides):
+        args.overrides.append("background_eval=false")
 
     queue = []
     for seed in args.seeds:

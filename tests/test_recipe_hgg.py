@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from hydra import compose, initialize_config_dir
 
@@ -26,6 +27,7 @@ TINY = [
     "hidden_size=16",
     "pool_size=10",
     "progress_bar=false",
+    "background_eval=false",
 ]
 
 
@@ -88,6 +90,37 @@ def test_resume_continues_exactly(tmp_path):
         hgg.check_config(config("cycles=5", "episodes=4", f"out={resumed}", "resume=true"))
 
 
+def test_background_evaluation_gives_the_same_run(tmp_path):
+    # checkpoint_every=2 over 3 cycles: cycle 0 is evaluated while cycle 1 trains,
+    # cycles 1 and 2 wait for theirs (a checkpoint, the end).
+    common = ("cycles=3", "checkpoint_every=2", "plots=false", "method=hgg")
+    in_place = hgg.train(config(*common, f"out={tmp_path / 'a'}"))
+    worker = hgg.train(config(*common, f"out={tmp_path / 'b'}", "background_eval=true"))
+    a, b = rows(in_place / "progress.csv"), rows(worker / "progress.csv")
+    assert [r["cycle"] for r in b] == ["0", "1", "2"]
+    distances = [float(r["test_goal_distance"]) for r in a]
+    assert all(d > 0 for d in distances) and len(set(distances)) == 3
+    for key in hgg.PROGRESS_FIELDS:
+        if key not in ("cycle_time_s", "time_s"):
+            assert [r[key] for r in a] == [r[key] for r in b], key
+    saved = [torch.load(run / "checkpoint.pt", weights_only=False) for run in (in_place, worker)]
+    assert saved[0]["rng"]["eval_env"] == saved[1]["rng"]["eval_env"]
+
+
+def test_rollout_batches(tmp_path):
+    whole = hgg.train(config("plots=false", f"out={tmp_path / 'a'}"))
+    explicit = hgg.train(config("plots=false", "rollout_batch=3", f"out={tmp_path / 'b'}"))
+    single = hgg.train(config("plots=false", "rollout_batch=1", f"out={tmp_path / 'c'}"))
+    keys = ("test_success", "train_success", "goal_distance", "loss_value", "env_steps")
+    a, b, c = (rows(run / "progress.csv") for run in (whole, explicit, single))
+    assert [[r[k] for k in keys] for r in a] == [[r[k] for k in keys] for r in b]
+    assert [int(r["env_steps"]) for r in c] == [150, 300]
+    assert len(rows(single / "proposals.csv")) == 6
+    # Updates between the single-episode rollouts change what the policy explores.
+    assert a[1]["loss_value"] != c[1]["loss_value"]
+    assert yaml.safe_load((whole / "config.yaml").read_text())["rollout_batch"] == 3
+
+
 @pytest.mark.parametrize(
     "override,message",
     [
@@ -97,6 +130,8 @@ def test_resume_continues_exactly(tmp_path):
         ("distribution=obstacle", None),  # valid for FetchPush: no error expected here
         ("episodes=0", "episodes must be >= 1, got 0"),
         ("eval_episodes=0", "eval_episodes must be >= 1, got 0"),
+        ("rollout_batch=2", "rollout_batch must divide episodes; got rollout_batch=2, episodes=3"),
+        ("rollout_batch=0", "rollout_batch must be >= 1, got 0"),
         ("resume=true", "no checkpoint"),
     ],
 )
