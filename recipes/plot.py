@@ -50,6 +50,11 @@ def curves_by_method(run_dirs: list[Path], column: str = "test_success"):
     grouped = defaultdict(list)
     for run_dir in run_dirs:
         progress = read_csv(run_dir / "progress.csv")
+        if progress and column not in progress:
+            raise ValueError(
+                f"{run_dir / 'progress.csv'} has no column {column!r}; it has: "
+                f"{', '.join(progress)}."
+            )
         if progress:
             grouped[method_label(run_dir)].append((progress["episode"], progress[column]))
     curves = {}

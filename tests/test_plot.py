@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
@@ -54,3 +55,9 @@ def test_curves_group_by_method_and_table_reports_median_band(tmp_path):
     assert (tmp_path / "success.png").stat().st_size > 0 and (
         tmp_path / "goals.png"
     ).stat().st_size > 0
+
+
+def test_missing_column_names_the_run_and_its_columns(tmp_path):
+    run = fake_run(tmp_path, "hgg0", "hgg", "none", [0.0, 0.5])
+    with pytest.raises(ValueError, match=r"hgg0/progress.csv has no column 'test_goal_distance'"):
+        plot.success_table([run], [500], column="test_goal_distance")
