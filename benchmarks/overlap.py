@@ -1,37 +1,47 @@
-"""Two cores in one run: the cycle's evaluation overlapped with the next cycle's updates.
+"""Two cores in one run: the cycle's evaluation overlapped with the next cycle's work.
 
 A cycle of the recipe runs its 1,000 DDPG updates, then 100 deterministic test
-episodes. The test episodes only read a snapshot of the actor, so they can run
-in a second process while the main process goes on with the next cycle
-(evaluated policy and test seeds unchanged; only the logging order moves).
+episodes. The test episodes only read a snapshot of the actor, so the recipe's
+``Evaluator(background=True)`` runs them in a worker process while the main
+process goes on with the next cycle (``background_eval=true``).
 
-Here the evaluation runs in a spawned worker that holds its own 100 FetchPush
-envs; the main process holds the updater (fused) and a buffer of Fetch-sized
-synthetic episodes. ``sequential``: 1,000 updates, then send the actor's
-state_dict and wait for the evaluation; ``overlapped``: send the snapshot,
-run the 1,000 updates, then wait. Each process uses one thread; the two
-orders alternate, figures are medians of wall-clock seconds.
+Two figures, each a ratio of wall-clock seconds measured in this run:
 
-Prints the figures and merges them under "overlap" into benchmarks/results.json.
+- ``overlap``: 1,000 fused updates on a buffer of Fetch-sized synthetic
+  episodes and one evaluation of 100 FetchPush-interval episodes by the
+  background ``Evaluator``; ``sequential`` runs the updates, then the
+  evaluation, ``overlapped`` submits the evaluation first. The two orders
+  alternate; medians over ``--repeats``.
+- ``overlap_recipe``: the recipe itself (HGG+EBP on FetchPush-interval, K = 50,
+  no warm-up so every cycle trains) for ``--cycles`` cycles with
+  ``background_eval=false`` and ``=true``; median seconds per cycle, the first
+  cycle (start-up) left out.
 
-Run: .venv/bin/python benchmarks/overlap.py [--repeats 2]
+It needs two free cores: with other runs on the machine there is nothing to
+overlap onto. Prints the figures and merges them into benchmarks/results.json.
+
+Run: .venv/bin/python benchmarks/overlap.py [--repeats 3] [--cycles 6]
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import torch
-import torch.multiprocessing as mp
+from hydra import compose, initialize_config_dir
 
+ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+sys.path.insert(0, str(ROOT / "recipes"))
 
-from evaluation import evaluate  # noqa: E402
+import hgg  # noqa: E402
+from evaluation import Evaluator  # noqa: E402
 from her_sampler import fetch_sized_episodes  # noqa: E402
 from results_file import merge_results  # noqa: E402
 
@@ -43,25 +53,7 @@ OBS, GOAL, ACTION, HORIZON, EVAL_EPISODES = 25, 3, 4, 50, 100
 UPDATES, UPDATES_PER_TARGET = 1000, 20
 
 
-def evaluation_worker(conn) -> None:
-    torch.set_num_threads(1)
-    env = make_env("FetchPush", "interval", num_envs=EVAL_EPISODES, seed=1)
-    actor = make_actor_critic(OBS, GOAL, ACTION).actor
-    conn.send("ready")
-    while (state := conn.recv()) is not None:
-        actor.load_state_dict(state)
-        start = time.perf_counter()
-        success, _ = evaluate(env, actor, HORIZON)
-        conn.send((success, time.perf_counter() - start))
-    env.close()
-
-
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=2)
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
+def measure_overlap(repeats: int) -> dict:
     nets = make_actor_critic(OBS, GOAL, ACTION)
     updater = DDPGHERUpdater(
         HERDDPGLoss(nets.actor, nets.critic),
@@ -72,6 +64,14 @@ def main():
         sampler=HERSampler(make_reward_fn("FetchPush-v4")), capacity=1000, batch_size=256
     )
     buffer.extend(fetch_sized_episodes(1000, torch.Generator().manual_seed(0)))
+    spec = dict(task="FetchPush", distribution="interval", num_envs=EVAL_EPISODES, seed=1)
+    evaluator = Evaluator(
+        make_env(**spec),
+        nets.actor,
+        HORIZON,
+        env_spec={**spec, "hidden_sizes": (256, 256, 256)},
+        background=True,
+    )
 
     def updates() -> float:
         start = time.perf_counter()
@@ -81,55 +81,94 @@ def main():
                 updater.update_target()
         return time.perf_counter() - start
 
-    ctx = mp.get_context("spawn")
-    conn, child_conn = ctx.Pipe()
-    worker = ctx.Process(target=evaluation_worker, args=(child_conn,), daemon=True)
-    worker.start()
-    assert conn.recv() == "ready"
+    def evaluation() -> float:
+        start = time.perf_counter()
+        evaluator.submit()
+        evaluator.result()
+        return time.perf_counter() - start
+
+    evaluation()  # the worker's first rollout pays its start-up
     walls = {"sequential": [], "overlapped": []}
-    update_s, eval_s = {k: [] for k in walls}, {k: [] for k in walls}
-    for _ in range(args.repeats):
+    update_s = {order: [] for order in walls}
+    for _ in range(repeats):
         for order in walls:
             start = time.perf_counter()
             if order == "sequential":
                 update_s[order].append(updates())
-                conn.send(nets.actor.state_dict())
-                _, seconds = conn.recv()
+                evaluation()
             else:
-                conn.send(nets.actor.state_dict())
+                evaluator.submit()
                 update_s[order].append(updates())
-                _, seconds = conn.recv()
-            eval_s[order].append(seconds)
+                evaluator.result()
             walls[order].append(time.perf_counter() - start)
-    conn.send(None)
-    worker.join()
-    med = {k: statistics.median(v) for k, v in walls.items()}
-    ratio = med["sequential"] / med["overlapped"]
-    print(f"{UPDATES} updates + {EVAL_EPISODES} test episodes, median of {args.repeats}, s:")
-    for order in walls:
-        print(
-            f"  {order:10s} wall {med[order]:6.2f}   updates {statistics.median(update_s[order]):6.2f}"
-            f"   evaluation {statistics.median(eval_s[order]):6.2f}"
-        )
-    print(f"  sequential / overlapped: {ratio:.2f}x")
-    data = {}
-    data["overlap"] = {
+    evaluator.close()
+    evaluation_s = statistics.median(
+        walls["sequential"][i] - update_s["sequential"][i] for i in range(repeats)
+    )
+    med = {order: statistics.median(values) for order, values in walls.items()}
+    return {
         "updates": UPDATES,
         "eval_episodes": EVAL_EPISODES,
-        "repeats": args.repeats,
+        "repeats": repeats,
         "threads_per_process": 1,
         **{f"{order}_wall_s": round(value, 3) for order, value in med.items()},
-        **{
-            f"{order}_updates_s": round(statistics.median(value), 3)
-            for order, value in update_s.items()
-        },
-        **{
-            f"{order}_evaluation_s": round(statistics.median(value), 3)
-            for order, value in eval_s.items()
-        },
-        "sequential_over_overlapped": round(ratio, 3),
+        **{f"{order}_updates_s": round(statistics.median(v), 3) for order, v in update_s.items()},
+        "sequential_evaluation_s": round(evaluation_s, 3),
+        "sequential_over_overlapped": round(med["sequential"] / med["overlapped"], 3),
     }
-    merge_results(data)
+
+
+def measure_recipe(cycles: int) -> dict:
+    seconds = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for background in (False, True):
+            overrides = [
+                "epochs=1",
+                f"cycles={cycles}",
+                "warmup_steps=0",
+                "threads=1",
+                "progress_bar=false",
+                "plots=false",
+                f"background_eval={str(background).lower()}",
+                f"out={tmp}/{background}",
+            ]
+            with initialize_config_dir(
+                config_dir=str(ROOT / "recipes" / "config"), version_base=None
+            ):
+                hgg.train(compose(config_name="hgg", overrides=overrides))
+            with open(Path(tmp) / str(background) / "progress.csv", newline="") as f:
+                times = [float(row["cycle_time_s"]) for row in csv.DictReader(f)][1:]
+            seconds["background" if background else "in_place"] = statistics.median(times)
+    return {
+        "command": "recipe defaults (HGG+EBP, FetchPush-interval, K=50) with warmup_steps=0 threads=1",
+        "cycles": cycles,
+        "in_place_cycle_s": round(seconds["in_place"], 3),
+        "background_cycle_s": round(seconds["background"], 3),
+        "in_place_over_background": round(seconds["in_place"] / seconds["background"], 3),
+    }
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cycles", type=int, default=6)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    overlap = measure_overlap(args.repeats)
+    print(f"{UPDATES} updates + {EVAL_EPISODES} test episodes, median of {args.repeats}, s:")
+    for order in ("sequential", "overlapped"):
+        print(
+            f"  {order:10s} wall {overlap[f'{order}_wall_s']:6.2f}"
+            f"   updates {overlap[f'{order}_updates_s']:6.2f}"
+        )
+    print(f"  sequential / overlapped: {overlap['sequential_over_overlapped']:.2f}x")
+    recipe = measure_recipe(args.cycles)
+    print(
+        f"recipe, median s per cycle: in place {recipe['in_place_cycle_s']:.2f}, "
+        f"background {recipe['background_cycle_s']:.2f}: {recipe['in_place_over_background']:.2f}x"
+    )
+    merge_results({"overlap": overlap, "overlap_recipe": recipe})
 
 
 if __name__ == "__main__":
