@@ -63,6 +63,7 @@ from torchrl_hgg.envs.tasks import GOAL_KINDS  # noqa: E402
 METHODS = ("hgg", "her")
 PRIORITIZATIONS = ("none", "energy")
 HER_STRATEGIES = ("future", "final")
+NORMALIZER_DATA = ("rollout", "sampled")
 
 
 @dataclass
@@ -98,6 +99,11 @@ class Config:
     noise_eps: float = 0.2
     hidden_size: int = 256
     hidden_layers: int = 3
+    # What feeds the observation and goal normalisers: every new transition with
+    # HER-relabelled goals (rollout, the HER baselines) or one minibatch per
+    # episode drawn like the training batches, prioritisation included (sampled,
+    # the HGG authors' code).
+    normalizer_data: str = "rollout"
     update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
     # HGG
     hgg_c: float = 3.0
@@ -134,6 +140,7 @@ def check_config(cfg: Config) -> None:
     choice("method", METHODS)
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
+    choice("normalizer_data", NORMALIZER_DATA)
     choice("update_implementation", [m.value for m in UpdateImplementation])
     if cfg.rollout_batch is None:
         cfg.rollout_batch = cfg.episodes
@@ -355,7 +362,11 @@ def train(cfg: Config) -> Path:
             rollout = rollout.reshape(-1, horizon)  # one env has no batch dimension
             env_steps += rollout.numel()
             buffer.extend(rollout)
-            updater.update_normalizers(sampler.relabel(rollout))
+            if cfg.normalizer_data == "rollout":
+                updater.update_normalizers(sampler.relabel(rollout))
+            else:
+                for _ in range(cfg.rollout_batch):
+                    updater.update_normalizers(buffer.sample())
 
             # Learn: 20 minibatches per episode, then one target update (appendix C.1).
             if len(buffer) * horizon >= cfg.warmup_steps:

@@ -121,6 +121,14 @@ def test_rollout_batches(tmp_path):
     assert yaml.safe_load((whole / "config.yaml").read_text())["rollout_batch"] == 3
 
 
+def test_normalizers_fed_by_sampled_minibatches(tmp_path):
+    out = hgg.train(config("plots=false", "normalizer_data=sampled", f"out={tmp_path}"))
+    normalizer = torch.load(out / "checkpoint.pt", weights_only=False)["loss_module"]
+    counts = {k: v for k, v in normalizer.items() if k.endswith("obs_normalizer.count")}
+    # One minibatch of 16 per episode, 6 episodes.
+    assert counts and all(float(v) == 6 * 16 for v in counts.values())
+
+
 @pytest.mark.parametrize(
     "override,message",
     [
@@ -132,6 +140,7 @@ def test_rollout_batches(tmp_path):
         ("eval_episodes=0", "eval_episodes must be >= 1, got 0"),
         ("rollout_batch=2", "rollout_batch must divide episodes; got rollout_batch=2, episodes=3"),
         ("rollout_batch=0", "rollout_batch must be >= 1, got 0"),
+        ("normalizer_data=all", "Unknown normalizer_data 'all'; allowed: rollout, sampled"),
         ("resume=true", "no checkpoint"),
     ],
 )
