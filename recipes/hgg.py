@@ -99,11 +99,12 @@ class Config:
     noise_eps: float = 0.2
     hidden_size: int = 256
     hidden_layers: int = 3
-    # What feeds the observation and goal normalisers: every new transition with
-    # HER-relabelled goals (rollout, the HER baselines) or one minibatch per
-    # episode drawn like the training batches, prioritisation included (sampled,
-    # the HGG authors' code).
-    normalizer_data: str = "rollout"
+    # What feeds the observation and goal normalisers: one minibatch per episode
+    # drawn like the training batches, prioritisation included (sampled, the HGG
+    # authors' code), or every new transition with HER-relabelled goals (rollout,
+    # the HER baselines). With EBP, rollout statistics miss the moving-object data
+    # the networks train on and clip it (results/README.md): EBP then fails.
+    normalizer_data: str = "sampled"
     update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
     # HGG
     hgg_c: float = 3.0

@@ -121,12 +121,18 @@ def test_rollout_batches(tmp_path):
     assert yaml.safe_load((whole / "config.yaml").read_text())["rollout_batch"] == 3
 
 
-def test_normalizers_fed_by_sampled_minibatches(tmp_path):
-    out = hgg.train(config("plots=false", "normalizer_data=sampled", f"out={tmp_path}"))
+@pytest.mark.parametrize(
+    "override,count",
+    [
+        ((), 6 * 16),  # default, sampled: one minibatch of 16 per episode, 6 episodes
+        (("normalizer_data=rollout",), 6 * 50),  # every transition of the 6 episodes
+    ],
+)
+def test_normalizer_data(tmp_path, override, count):
+    out = hgg.train(config("plots=false", *override, f"out={tmp_path}"))
     normalizer = torch.load(out / "checkpoint.pt", weights_only=False)["loss_module"]
-    counts = {k: v for k, v in normalizer.items() if k.endswith("obs_normalizer.count")}
-    # One minibatch of 16 per episode, 6 episodes.
-    assert counts and all(float(v) == 6 * 16 for v in counts.values())
+    counts = [v for k, v in normalizer.items() if k.endswith("obs_normalizer.count")]
+    assert counts and all(float(v) == count for v in counts)
 
 
 @pytest.mark.parametrize(
