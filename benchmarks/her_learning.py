@@ -50,6 +50,12 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
+        "--normalizer-data",
+        choices=["sampled", "rollout"],
+        default="sampled",
+        help="the recipe's normalizer_data (the committed figures used rollout)",
+    )
+    parser.add_argument(
         "--resume", action="store_true", help="continue each task's run from its checkpoint"
     )
     args = parser.parse_args(argv)
@@ -68,6 +74,7 @@ def main(argv=None):
             f"cycles={cycles}",
             f"seed={args.seed}",
             f"threads={args.threads}",
+            f"normalizer_data={args.normalizer_data}",
             f"out={out}",
             "progress_bar=false",
         ]

@@ -5,9 +5,10 @@ Usage::
     python recipes/plot.py curves RUN_DIR [RUN_DIR ...] --out success.png
     python recipes/plot.py goals RUN_DIR --out goals.png
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --at 500 1000 1500 2000
+    python recipes/plot.py table RUN_DIR [RUN_DIR ...] --label-keys normalizer_data
 
 ``curves`` groups runs by method (``hgg``/``her`` plus ``+EBP`` when energy
-prioritisation is on) and draws the median test success over seeds with the
+prioritisation is on, and ``key=value`` for each of ``--label-keys``) and draws the median test success over seeds with the
 band holding the middle 60% of seeds (20th-80th percentile, appendix B.2).
 ``goals`` draws the proposed exploration goals on the table plane coloured by
 training time, with the targets (appendix D.1, Fig. 9a/b), and the mean
@@ -37,16 +38,22 @@ def read_csv(path: Path) -> dict[str, np.ndarray]:
     return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
 
 
-def method_label(run_dir: Path) -> str:
+def method_label(run_dir: Path, label_keys: tuple[str, ...] = ()) -> str:
+    """``HGG``/``HER`` plus ``+EBP``, then ``key=value`` for each of ``label_keys``."""
     config = yaml.safe_load((run_dir / "config.yaml").read_text())
     label = config["method"].upper()
     if config.get("prioritization", "none") == "energy":
         label += "+EBP"
+    for key in label_keys:
+        if key not in config:
+            raise ValueError(f"{run_dir / 'config.yaml'} has no key {key!r}.")
+        label += f" {key}={config[key]}"
     return label
 
 
-def curves_by_method(run_dirs: list[Path], column: str = "test_success"):
-    """Per method: the common episode grid and one row of ``column`` per seed."""
+def curves_by_method(run_dirs: list[Path], column: str = "test_success", label_keys=()):
+    """Per method (and ``label_keys`` values): the common episode grid and one
+    row of ``column`` per seed."""
     grouped = defaultdict(list)
     for run_dir in run_dirs:
         progress = read_csv(run_dir / "progress.csv")
@@ -56,7 +63,9 @@ def curves_by_method(run_dirs: list[Path], column: str = "test_success"):
                 f"{', '.join(progress)}."
             )
         if progress:
-            grouped[method_label(run_dir)].append((progress["episode"], progress[column]))
+            grouped[method_label(run_dir, tuple(label_keys))].append(
+                (progress["episode"], progress[column])
+            )
     curves = {}
     for label, runs in grouped.items():
         length = min(len(episodes) for episodes, _ in runs)
@@ -65,9 +74,12 @@ def curves_by_method(run_dirs: list[Path], column: str = "test_success"):
     return curves
 
 
-def plot_curves(run_dirs: list[Path], out: Path, column: str = "test_success", title: str = ""):
+def plot_curves(
+    run_dirs: list[Path], out: Path, column: str = "test_success", title: str = "", label_keys=()
+):
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, (episodes, values) in sorted(curves_by_method(run_dirs, column).items()):
+    curves = curves_by_method(run_dirs, column, label_keys)
+    for label, (episodes, values) in sorted(curves.items()):
         median = np.median(values, axis=0)
         low, high = np.percentile(values, [20, 80], axis=0)
         (line,) = ax.plot(episodes, median, label=f"{label} ({len(values)} seeds)")
@@ -82,14 +94,16 @@ def plot_curves(run_dirs: list[Path], out: Path, column: str = "test_success", t
     plt.close(fig)
 
 
-def success_table(run_dirs: list[Path], at: list[int], column: str = "test_success") -> str:
+def success_table(
+    run_dirs: list[Path], at: list[int], column: str = "test_success", label_keys=()
+) -> str:
     """Markdown table: per method, median [20th, 80th percentile] over seeds of
     ``column`` (test success by default) at the given episode counts, the number
     of seeds, and the median wall-clock seconds per cycle."""
     header = "| method | seeds | " + " | ".join(f"{n} ep." for n in at) + " | s / cycle |"
     lines = [header, "|" + " --- |" * (len(at) + 3)]
-    curves = curves_by_method(run_dirs, column)
-    times = curves_by_method(run_dirs, column="cycle_time_s")
+    curves = curves_by_method(run_dirs, column, label_keys)
+    times = curves_by_method(run_dirs, "cycle_time_s", label_keys)
     for label, (episodes, values) in sorted(curves.items()):
         cells = []
         for n in at:
@@ -145,6 +159,7 @@ def main(argv=None):
     curves.add_argument("--out", type=Path, default=Path("success.png"))
     curves.add_argument("--column", default="test_success")
     curves.add_argument("--title", default="")
+    curves.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
     goals = sub.add_parser("goals", help="proposed goals and their distance to targets")
     goals.add_argument("run", type=Path)
     goals.add_argument("--out", type=Path, default=Path("goals.png"))
@@ -152,16 +167,17 @@ def main(argv=None):
     table.add_argument("runs", nargs="+", type=Path)
     table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
     table.add_argument("--column", default="test_success")
+    table.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
     args = parser.parse_args(argv)
     if args.command == "table":
         runs = [r for r in args.runs if (r / "progress.csv").exists()]
-        print(success_table(runs, args.at, args.column))
+        print(success_table(runs, args.at, args.column, args.label_keys))
         return
     if args.command == "curves":
         missing = [str(r) for r in args.runs if not (r / "progress.csv").exists()]
         if missing:
             parser.error(f"no progress.csv in: {', '.join(missing)}")
-        plot_curves(args.runs, args.out, args.column, args.title)
+        plot_curves(args.runs, args.out, args.column, args.title, args.label_keys)
     else:
         if not (args.run / "progress.csv").exists():
             parser.error(f"no progress.csv in {args.run}")

@@ -61,3 +61,17 @@ def test_missing_column_names_the_run_and_its_columns(tmp_path):
     run = fake_run(tmp_path, "hgg0", "hgg", "none", [0.0, 0.5])
     with pytest.raises(ValueError, match=r"hgg0/progress.csv has no column 'test_goal_distance'"):
         plot.success_table([run], [500], column="test_goal_distance")
+
+
+def test_label_keys_split_runs_by_setting(tmp_path):
+    runs = []
+    for seed, data in enumerate(["rollout", "sampled"]):
+        run = fake_run(tmp_path, f"hgg{seed}", "hgg", "energy", [0.0, 0.1 * seed])
+        config = yaml.safe_load((run / "config.yaml").read_text())
+        (run / "config.yaml").write_text(yaml.safe_dump({**config, "normalizer_data": data}))
+        runs.append(run)
+    curves = plot.curves_by_method(runs, label_keys=["normalizer_data"])
+    assert set(curves) == {"HGG+EBP normalizer_data=rollout", "HGG+EBP normalizer_data=sampled"}
+    assert curves["HGG+EBP normalizer_data=sampled"][1].tolist() == [[0.0, 0.1]]
+    with pytest.raises(ValueError, match="has no key 'rollout_batch'"):
+        plot.curves_by_method(runs, label_keys=["rollout_batch"])

@@ -20,6 +20,7 @@ hidden_layers: 3
 hidden_size: 256
 method: her
 noise_eps: 0.2
+normalizer_data: rollout
 out: results/fetchpush_interval/her+ebp-s2
 plots: true
 polyak: 0.95

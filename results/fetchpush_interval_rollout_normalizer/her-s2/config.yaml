@@ -1,5 +1,6 @@
 action_l2: 1.0
 actor_lr: 0.001
+background_eval: false
 batch_size: 256
 buffer_size: 10000
 checkpoint_every: 5
@@ -19,6 +20,7 @@ hidden_layers: 3
 hidden_size: 256
 method: her
 noise_eps: 0.2
+normalizer_data: rollout
 out: results/fetchpush_interval/her-s2
 plots: true
 polyak: 0.95
@@ -28,6 +30,7 @@ prioritization: none
 progress_bar: false
 random_eps: 0.3
 resume: false
+rollout_batch: 50
 seed: 2
 task: FetchPush
 threads: 1
