@@ -88,7 +88,7 @@ def plot_curves(
     ax.set_ylabel(column.replace("_", " "))
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="center left", fontsize="small")  # success curves rise late: the left is free
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
