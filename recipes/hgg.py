@@ -345,85 +345,88 @@ def train(cfg: Config) -> Path:
             success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}"
         )
 
-    pending = None  # a row whose test episodes are still running in the worker
-    for cycle_index in bar:
-        cycle_start = time.perf_counter()
-        epoch, cycle = divmod(cycle_index, cfg.cycles)
+    # The worker (background_eval) must not outlive a run that fails.
+    try:
+        pending = None  # a row whose test episodes are still running in the worker
+        for cycle_index in bar:
+            cycle_start = time.perf_counter()
+            epoch, cycle = divmod(cycle_index, cfg.cycles)
 
-        rollouts, losses = [], []
-        for _ in range(cfg.episodes // cfg.rollout_batch):
-            # Explore: envs reset on targets; HGG's transform swaps in its goals. Until
-            # the buffer holds warmup_steps transitions, actions are uniformly random
-            # and no update runs (as in the authors' code).
-            warm = len(buffer) * horizon >= cfg.warmup_steps
-            with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-                rollout = train_env.rollout(
-                    horizon, behaviour if warm else None, break_when_any_done=False
-                )
-            rollout = rollout.reshape(-1, horizon)  # one env has no batch dimension
-            env_steps += rollout.numel()
-            buffer.extend(rollout)
-            if cfg.normalizer_data == "rollout":
-                updater.update_normalizers(sampler.relabel(rollout))
-            else:
-                for _ in range(cfg.rollout_batch):
-                    updater.update_normalizers(buffer.sample())
+            rollouts, losses = [], []
+            for _ in range(cfg.episodes // cfg.rollout_batch):
+                # Explore: envs reset on targets; HGG's transform swaps in its goals. Until
+                # the buffer holds warmup_steps transitions, actions are uniformly random
+                # and no update runs (as in the authors' code).
+                warm = len(buffer) * horizon >= cfg.warmup_steps
+                with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+                    rollout = train_env.rollout(
+                        horizon, behaviour if warm else None, break_when_any_done=False
+                    )
+                rollout = rollout.reshape(-1, horizon)  # one env has no batch dimension
+                env_steps += rollout.numel()
+                buffer.extend(rollout)
+                if cfg.normalizer_data == "rollout":
+                    updater.update_normalizers(sampler.relabel(rollout))
+                else:
+                    for _ in range(cfg.rollout_batch):
+                        updater.update_normalizers(buffer.sample())
 
-            # Learn: 20 minibatches per episode, then one target update (appendix C.1).
-            if len(buffer) * horizon >= cfg.warmup_steps:
-                for _ in range(cfg.rollout_batch):
-                    for _ in range(cfg.updates_per_episode):
-                        losses.append(updater.update(buffer.sample()))
-                    updater.update_target()
-            if pool is not None:
-                pool.add(rollout)
-            rollouts.append(rollout)
-        rollout = torch.cat(rollouts)
-        if not losses:
-            losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
-        losses = torch.stack(losses).mean()
+                # Learn: 20 minibatches per episode, then one target update (appendix C.1).
+                if len(buffer) * horizon >= cfg.warmup_steps:
+                    for _ in range(cfg.rollout_batch):
+                        for _ in range(cfg.updates_per_episode):
+                            losses.append(updater.update(buffer.sample()))
+                        updater.update_target()
+                if pool is not None:
+                    pool.add(rollout)
+                rollouts.append(rollout)
+            rollout = torch.cat(rollouts)
+            if not losses:
+                losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
+            losses = torch.stack(losses).mean()
 
-        # Log the exploration now; the test figures once the evaluation is in.
-        first = rollout[:, 0]
-        targets = first.get("target_goal", first["desired_goal"])
-        goals = first["desired_goal"]
-        row = {
-            "epoch": epoch,
-            "cycle": cycle_index,
-            "episode": (cycle_index + 1) * cfg.episodes,
-            "env_steps": env_steps,
-            # Success on the targets, whatever goal the episode explored toward.
-            "train_success": _target_success(rollout, targets, sampler.reward_fn),
-            "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
-            "loss_actor": losses["loss_actor"].item(),
-            "loss_value": losses["loss_value"].item(),
-            "pool_size": len(pool) if pool is not None else 0,
-        }
-        write_proposals(out / "proposals.csv", cycle_index, goals, targets)
+            # Log the exploration now; the test figures once the evaluation is in.
+            first = rollout[:, 0]
+            targets = first.get("target_goal", first["desired_goal"])
+            goals = first["desired_goal"]
+            row = {
+                "epoch": epoch,
+                "cycle": cycle_index,
+                "episode": (cycle_index + 1) * cfg.episodes,
+                "env_steps": env_steps,
+                # Success on the targets, whatever goal the episode explored toward.
+                "train_success": _target_success(rollout, targets, sampler.reward_fn),
+                "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
+                "loss_actor": losses["loss_actor"].item(),
+                "loss_value": losses["loss_value"].item(),
+                "pool_size": len(pool) if pool is not None else 0,
+            }
+            write_proposals(out / "proposals.csv", cycle_index, goals, targets)
 
-        # Evaluate: in place, or in the worker while the next cycle trains. A
-        # checkpoint waits for its cycle's evaluation, so it holds every row.
-        if pending is not None:
-            write_progress(complete(pending))
-        evaluator.submit()
-        checkpoint_now = (cycle_index + 1) % cfg.checkpoint_every == 0 or (
-            cycle_index + 1 == total_cycles
-        )
-        if checkpoint_now or not cfg.background_eval:
-            complete(row)
-        cycle_time = time.perf_counter() - cycle_start
-        elapsed += cycle_time
-        row.update(cycle_time_s=cycle_time, time_s=elapsed)
-        pending = None if "test_success" in row else row
-        if pending is None:
-            write_progress(row)
-        if checkpoint_now:
-            save_checkpoint(
-                out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed)
+            # Evaluate: in place, or in the worker while the next cycle trains. A
+            # checkpoint waits for its cycle's evaluation, so it holds every row.
+            if pending is not None:
+                write_progress(complete(pending))
+            evaluator.submit()
+            checkpoint_now = (cycle_index + 1) % cfg.checkpoint_every == 0 or (
+                cycle_index + 1 == total_cycles
             )
+            if checkpoint_now or not cfg.background_eval:
+                complete(row)
+            cycle_time = time.perf_counter() - cycle_start
+            elapsed += cycle_time
+            row.update(cycle_time_s=cycle_time, time_s=elapsed)
+            pending = None if "test_success" in row else row
+            if pending is None:
+                write_progress(row)
+            if checkpoint_now:
+                save_checkpoint(
+                    out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed)
+                )
 
-    bar.close()
-    evaluator.close()
+    finally:
+        bar.close()
+        evaluator.close()
     if cfg.plots:
         plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
         plot_goals(out, out / "goals.png")
