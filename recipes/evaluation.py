@@ -2,7 +2,7 @@
 
 A cycle's evaluation only reads a snapshot of the actor, so a worker process can
 run it while the main process goes on with the next cycle's rollouts and
-updates (1.43x less wall-clock per cycle with two free cores,
+updates (1.33x less wall-clock per recipe cycle with two free cores,
 ``benchmarks/overlap.py``). The worker's envs continue the random streams of
 the main process's evaluation envs, so the figures are the same as in place;
 only the moment they are logged moves.
