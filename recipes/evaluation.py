@@ -11,6 +11,7 @@ only the moment they are logged moves.
 from __future__ import annotations
 
 import multiprocessing
+import traceback
 
 import torch
 from factories import env_dims, env_rng_states, set_env_rng_states
@@ -120,8 +121,6 @@ class Evaluator:
 
 
 def _worker(conn, make_args, actor_spec, horizon, threads) -> None:
-    import traceback
-
     torch.set_num_threads(threads)
     env = make_env(**make_args)
     actor = make_actor_critic(**actor_spec).actor
