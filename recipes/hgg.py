@@ -178,11 +178,12 @@ def check_config(cfg: Config) -> None:
         if not (Path(cfg.out) / "checkpoint.pt").exists():
             raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
         saved = yaml.safe_load((Path(cfg.out) / "config.yaml").read_text())
+        # Runs saved before these keys existed rolled out all K at once, fed by rollouts.
+        ran_with = {"rollout_batch": saved.get("episodes"), "normalizer_data": "rollout", **saved}
         changed = [
-            f"{key}: {saved.get(key)!r} -> {getattr(cfg, key)!r}"
+            f"{key}: {ran_with[key]!r} -> {getattr(cfg, key)!r}"
             for key in RESUME_FIXED
-            # Runs saved before a key existed ran with its default.
-            if key in saved and saved[key] != getattr(cfg, key)
+            if key in ran_with and ran_with[key] != getattr(cfg, key)
         ]
         if changed:
             raise ValueError(
@@ -200,6 +201,7 @@ RESUME_FIXED = (
     "seed",
     "episodes",
     "rollout_batch",
+    "normalizer_data",
     "eval_episodes",
     "buffer_size",
     "hidden_size",

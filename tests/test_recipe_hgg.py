@@ -88,6 +88,16 @@ def test_resume_continues_exactly(tmp_path):
     assert len(rows(resumed / "proposals.csv")) == 4 * 3
     with pytest.raises(ValueError, match="episodes: 3 -> 4"):
         hgg.check_config(config("cycles=5", "episodes=4", f"out={resumed}", "resume=true"))
+    with pytest.raises(ValueError, match="normalizer_data: 'sampled' -> 'rollout'"):
+        hgg.check_config(
+            config("cycles=5", "normalizer_data=rollout", f"out={resumed}", "resume=true")
+        )
+    # A run saved before normalizer_data existed was fed by its rollouts.
+    saved = yaml.safe_load((resumed / "config.yaml").read_text())
+    del saved["normalizer_data"]
+    (resumed / "config.yaml").write_text(yaml.safe_dump(saved))
+    with pytest.raises(ValueError, match="normalizer_data: 'rollout' -> 'sampled'"):
+        hgg.check_config(config("cycles=5", f"out={resumed}", "resume=true"))
 
 
 def test_background_evaluation_gives_the_same_run(tmp_path):
