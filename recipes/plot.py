@@ -6,6 +6,7 @@ Usage::
     python recipes/plot.py goals RUN_DIR --out goals.png
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --at 500 1000 1500 2000
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --label-keys normalizer_data
+    python recipes/plot.py reach RUN_DIR [RUN_DIR ...] --threshold 0.5
 
 ``curves`` groups runs by method (``hgg``/``her`` plus ``+EBP`` when energy
 prioritisation is on, and ``key=value`` for each of ``--label-keys``) and draws the median test success over seeds with the
@@ -107,15 +108,36 @@ def success_table(
     for label, (episodes, values) in sorted(curves.items()):
         cells = []
         for n in at:
-            column = np.flatnonzero(episodes == n)
-            if len(column) == 0:
+            index = np.flatnonzero(episodes == n)
+            if len(index) == 0:
                 cells.append("n/a")
                 continue
-            seeds = values[:, column[0]]
+            seeds = values[:, index[0]]
             low, median, high = np.percentile(seeds, [20, 50, 80])
             cells.append(f"{median:.2f} [{low:.2f}, {high:.2f}]")
         seconds = np.median(times[label][1])
         lines.append(f"| {label} | {len(values)} | " + " | ".join(cells) + f" | {seconds:.1f} |")
+    return "\n".join(lines)
+
+
+def reach_table(run_dirs: list[Path], threshold: float, label_keys=()) -> str:
+    """Markdown table: per method, the episodes each seed needed before its test
+    success first reached ``threshold`` (seeds in run-name order), and their
+    median. A seed that never reached it counts as later than its last episode."""
+    if not 0.0 < threshold <= 1.0:
+        raise ValueError(f"threshold must be in (0, 1], got {threshold}.")
+
+    def cell(episode: float, last: float) -> str:
+        return f">{last:.0f}" if np.isinf(episode) else f"{episode:.0f}"
+
+    lines = ["| method | seeds | per seed | median |", "| --- | --- | --- | --- |"]
+    curves = curves_by_method(sorted(run_dirs), "test_success", label_keys)
+    for label, (episodes, values) in sorted(curves.items()):
+        reached = values >= threshold
+        first = np.where(reached.any(axis=1), episodes[reached.argmax(axis=1)], np.inf)
+        per_seed = ", ".join(cell(n, episodes[-1]) for n in first)
+        median = cell(np.median(first), episodes[-1])
+        lines.append(f"| {label} | {len(values)} | {per_seed} | {median} |")
     return "\n".join(lines)
 
 
@@ -168,10 +190,17 @@ def main(argv=None):
     table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
     table.add_argument("--column", default="test_success")
     table.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
+    reach = sub.add_parser("reach", help="episodes until test success first reaches a threshold")
+    reach.add_argument("runs", nargs="+", type=Path)
+    reach.add_argument("--threshold", type=float, default=0.5)
+    reach.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
     args = parser.parse_args(argv)
-    if args.command == "table":
+    if args.command in ("table", "reach"):
         runs = [r for r in args.runs if (r / "progress.csv").exists()]
-        print(success_table(runs, args.at, args.column, args.label_keys))
+        if args.command == "table":
+            print(success_table(runs, args.at, args.column, args.label_keys))
+        else:
+            print(reach_table(runs, args.threshold, args.label_keys))
         return
     if args.command == "curves":
         missing = [str(r) for r in args.runs if not (r / "progress.csv").exists()]

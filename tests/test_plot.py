@@ -75,3 +75,18 @@ def test_label_keys_split_runs_by_setting(tmp_path):
     assert curves["HGG+EBP normalizer_data=sampled"][1].tolist() == [[0.0, 0.1]]
     with pytest.raises(ValueError, match="has no key 'rollout_batch'"):
         plot.curves_by_method(runs, label_keys=["rollout_batch"])
+
+
+def test_reach_table_reports_first_episode_at_threshold_per_seed(tmp_path):
+    runs = [
+        fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.6, 0.4]),
+        fake_run(tmp_path, "hgg1", "hgg", "energy", [0.5, 0.7, 0.9]),
+        fake_run(tmp_path, "hgg2", "hgg", "energy", [0.0, 0.1, 0.2]),
+        fake_run(tmp_path, "her0", "her", "none", [0.0, 0.0, 0.0]),
+    ]
+    table = plot.reach_table(runs, threshold=0.5).splitlines()
+    assert "| HGG+EBP | 3 | 1000, 500, >1500 | 1000 |" in table
+    assert "| HER | 1 | >1500 | >1500 |" in table
+    assert "| HGG+EBP | 3 | 1000, 1000, >1500 | 1000 |" in plot.reach_table(runs, 0.6).splitlines()
+    with pytest.raises(ValueError, match=r"threshold must be in \(0, 1\], got 1.5"):
+        plot.reach_table(runs, threshold=1.5)
