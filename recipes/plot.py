@@ -83,7 +83,8 @@ def plot_curves(
     for label, (episodes, values) in sorted(curves.items()):
         median = np.median(values, axis=0)
         low, high = np.percentile(values, [20, 80], axis=0)
-        (line,) = ax.plot(episodes, median, label=f"{label} ({len(values)} seeds)")
+        seeds = f"{len(values)} seed" + ("s" if len(values) > 1 else "")
+        (line,) = ax.plot(episodes, median, label=f"{label} ({seeds})")
         ax.fill_between(episodes, low, high, color=line.get_color(), alpha=0.25)
     ax.set_xlabel("episodes")
     ax.set_ylabel(column.replace("_", " "))
