@@ -124,6 +124,7 @@ def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase):
         L=cfg.hgg_L,
         goal_noise_std=cfg.goal_noise if position_goals else 0.0,
         goal_noise_dims=POSITION_NOISE_DIMS if position_goals else None,
+        noise_on_empty_pool=cfg.goal_noise_empty_pool,
         generator=generator,
     )
     transform = HGGTransform(proposer, make_reward_fn(env_id(cfg.task, cfg.distribution)))

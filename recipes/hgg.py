@@ -37,7 +37,6 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
@@ -58,12 +57,12 @@ from factories import (  # noqa: E402
 from plot import plot_curves, plot_goals  # noqa: E402
 
 from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id  # noqa: E402
+from torchrl_hgg.cycle import NormalizerData, Schedule, TrainingCycle  # noqa: E402
 from torchrl_hgg.envs.tasks import GOAL_KINDS  # noqa: E402
 
 METHODS = ("hgg", "her")
 PRIORITIZATIONS = ("none", "energy")
 HER_STRATEGIES = ("future", "final")
-NORMALIZER_DATA = ("rollout", "sampled")
 
 
 @dataclass
@@ -82,6 +81,11 @@ class Config:
     # rollouts, each with one matching of its targets and followed by its
     # 20 x rollout_batch updates; the authors' code trains after every episode.
     rollout_batch: Optional[int] = None  # noqa: UP045 (OmegaConf reads typing.Optional)
+    # When a cycle trains (torchrl_hgg.cycle.Schedule): cycle = the K episodes
+    # (or each rollout_batch) rolled out together, then their updates; episode =
+    # the authors' code: all K envs reset together (one matching of K targets),
+    # then the episodes one after another, each followed by its updates.
+    schedule: str = "cycle"
     eval_episodes: int = 100
     warmup_steps: int = 10_000  # env steps of random actions before the first update
     # DDPG + HER
@@ -105,6 +109,8 @@ class Config:
     # the HER baselines). With EBP, rollout statistics miss the moving-object data
     # the networks train on and clip it (results/README.md): EBP then fails.
     normalizer_data: str = "sampled"
+    # Feed the observation normaliser o_{t+1} beside o_t (the authors' code).
+    normalizer_next_observation: bool = False
     update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
     # HGG
     hgg_c: float = 3.0
@@ -112,6 +118,8 @@ class Config:
     pool_size: int = 1000
     pool_threshold: float = 0.01
     goal_noise: float = 0.05  # on x, y of position goals only (appendix C.2)
+    # Add that noise to the targets while the pool is empty (the authors' code).
+    goal_noise_empty_pool: bool = False
     # Run
     out: str = "runs/${task}-${distribution}-${method}-${prioritization}-s${seed}"
     checkpoint_every: int = 5  # cycles
@@ -141,10 +149,16 @@ def check_config(cfg: Config) -> None:
     choice("method", METHODS)
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
-    choice("normalizer_data", NORMALIZER_DATA)
+    choice("normalizer_data", [m.value for m in NormalizerData])
+    choice("schedule", [m.value for m in Schedule])
     choice("update_implementation", [m.value for m in UpdateImplementation])
     if cfg.rollout_batch is None:
         cfg.rollout_batch = cfg.episodes
+    if cfg.schedule == "episode" and cfg.rollout_batch != cfg.episodes:
+        raise ValueError(
+            f"schedule=episode rolls out the K={cfg.episodes} episodes one by one after one "
+            f"reset of all K; rollout_batch={cfg.rollout_batch} applies to schedule=cycle only."
+        )
     for name in (
         "epochs",
         "cycles",
@@ -179,7 +193,14 @@ def check_config(cfg: Config) -> None:
             raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
         saved = yaml.safe_load((Path(cfg.out) / "config.yaml").read_text())
         # Runs saved before these keys existed rolled out all K at once, fed by rollouts.
-        ran_with = {"rollout_batch": saved.get("episodes"), "normalizer_data": "rollout", **saved}
+        ran_with = {
+            "rollout_batch": saved.get("episodes"),
+            "normalizer_data": "rollout",
+            "schedule": "cycle",
+            "normalizer_next_observation": False,
+            "goal_noise_empty_pool": False,
+            **saved,
+        }
         changed = [
             f"{key}: {ran_with[key]!r} -> {getattr(cfg, key)!r}"
             for key in RESUME_FIXED
@@ -201,7 +222,10 @@ RESUME_FIXED = (
     "seed",
     "episodes",
     "rollout_batch",
+    "schedule",
     "normalizer_data",
+    "normalizer_next_observation",
+    "goal_noise_empty_pool",
     "eval_episodes",
     "buffer_size",
     "hidden_size",
@@ -271,7 +295,20 @@ def train(cfg: Config) -> Path:
     pool = proposer = transform = None
     if cfg.method == "hgg":
         pool, proposer, transform = make_goal_proposal(cfg, nets, train_env, eval_env)
-    behaviour = TensorDictSequential(nets.actor, exploration)
+    training = TrainingCycle(
+        train_env,
+        TensorDictSequential(nets.actor, exploration),
+        buffer,
+        updater,
+        episodes=cfg.episodes,
+        horizon=horizon,
+        updates_per_episode=cfg.updates_per_episode,
+        warmup_steps=cfg.warmup_steps,
+        schedule=cfg.schedule,
+        normalizer_data=cfg.normalizer_data,
+        normalize_next_observation=cfg.normalizer_next_observation,
+        pool=pool,
+    )
     evaluator = Evaluator(
         eval_env,
         nets.actor,
@@ -353,39 +390,9 @@ def train(cfg: Config) -> Path:
         for cycle_index in bar:
             cycle_start = time.perf_counter()
             epoch, cycle = divmod(cycle_index, cfg.cycles)
-
-            rollouts, losses = [], []
-            for _ in range(cfg.episodes // cfg.rollout_batch):
-                # Explore: envs reset on targets; HGG's transform swaps in its goals. Until
-                # the buffer holds warmup_steps transitions, actions are uniformly random
-                # and no update runs (as in the authors' code).
-                warm = len(buffer) * horizon >= cfg.warmup_steps
-                with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-                    rollout = train_env.rollout(
-                        horizon, behaviour if warm else None, break_when_any_done=False
-                    )
-                rollout = rollout.reshape(-1, horizon)  # one env has no batch dimension
-                env_steps += rollout.numel()
-                buffer.extend(rollout)
-                if cfg.normalizer_data == "rollout":
-                    updater.update_normalizers(sampler.relabel(rollout))
-                else:
-                    for _ in range(cfg.rollout_batch):
-                        updater.update_normalizers(buffer.sample())
-
-                # Learn: 20 minibatches per episode, then one target update (appendix C.1).
-                if len(buffer) * horizon >= cfg.warmup_steps:
-                    for _ in range(cfg.rollout_batch):
-                        for _ in range(cfg.updates_per_episode):
-                            losses.append(updater.update(buffer.sample()))
-                        updater.update_target()
-                if pool is not None:
-                    pool.add(rollout)
-                rollouts.append(rollout)
-            rollout = torch.cat(rollouts)
-            if not losses:
-                losses = [TensorDict({"loss_actor": float("nan"), "loss_value": float("nan")})]
-            losses = torch.stack(losses).mean()
+            result = training.run()
+            rollout = result["episodes"]
+            env_steps += rollout.numel()
 
             # Log the exploration now; the test figures once the evaluation is in.
             first = rollout[:, 0]
@@ -399,8 +406,8 @@ def train(cfg: Config) -> Path:
                 # Success on the targets, whatever goal the episode explored toward.
                 "train_success": _target_success(rollout, targets, sampler.reward_fn),
                 "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
-                "loss_actor": losses["loss_actor"].item(),
-                "loss_value": losses["loss_value"].item(),
+                "loss_actor": result["loss_actor"].item(),
+                "loss_value": result["loss_value"].item(),
                 "pool_size": len(pool) if pool is not None else 0,
             }
             write_proposals(out / "proposals.csv", cycle_index, goals, targets)

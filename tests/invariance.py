@@ -34,6 +34,15 @@ COMMON = [
 CONFIGS = {
     "hgg+ebp": [*COMMON, "method=hgg", "prioritization=energy"],
     "her": [*COMMON, "method=her", "prioritization=none"],
+    # The authors' schedule and normaliser feed, as the schedule=episode runs use them.
+    "hgg+ebp-episode": [
+        *COMMON,
+        "method=hgg",
+        "prioritization=energy",
+        "schedule=episode",
+        "normalizer_next_observation=true",
+        "goal_noise_empty_pool=true",
+    ],
 }
 
 

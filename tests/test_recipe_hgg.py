@@ -64,16 +64,12 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
         assert all(float(r["goal_distance"]) == 0.0 for r in progress)
 
 
-def test_resume_continues_exactly(tmp_path):
-    straight = hgg.train(
-        config("cycles=4", "checkpoint_every=1", f"out={tmp_path / 'a'}", "plots=false")
-    )
-    hgg.train(config("cycles=2", "checkpoint_every=1", f"out={tmp_path / 'b'}", "plots=false"))
-    resumed = hgg.train(
-        config(
-            "cycles=4", "checkpoint_every=1", f"out={tmp_path / 'b'}", "resume=true", "plots=false"
-        )
-    )
+@pytest.mark.parametrize("schedule", ["cycle", "episode"])
+def test_resume_continues_exactly(tmp_path, schedule):
+    common = ("checkpoint_every=1", "plots=false", f"schedule={schedule}")
+    straight = hgg.train(config("cycles=4", *common, f"out={tmp_path / 'a'}"))
+    hgg.train(config("cycles=2", *common, f"out={tmp_path / 'b'}"))
+    resumed = hgg.train(config("cycles=4", *common, f"out={tmp_path / 'b'}", "resume=true"))
     a, b = rows(straight / "progress.csv"), rows(resumed / "progress.csv")
     assert [r["cycle"] for r in b] == ["0", "1", "2", "3"]
     for key in (
@@ -86,6 +82,10 @@ def test_resume_continues_exactly(tmp_path):
     ):
         assert [r[key] for r in a] == [r[key] for r in b], key
     assert len(rows(resumed / "proposals.csv")) == 4 * 3
+    if schedule == "episode":
+        with pytest.raises(ValueError, match="schedule: 'episode' -> 'cycle'"):
+            hgg.check_config(config("cycles=5", f"out={resumed}", "resume=true"))
+        return
     with pytest.raises(ValueError, match="episodes: 3 -> 4"):
         hgg.check_config(config("cycles=5", "episodes=4", f"out={resumed}", "resume=true"))
     with pytest.raises(ValueError, match="normalizer_data: 'sampled' -> 'rollout'"):
@@ -156,12 +156,15 @@ def test_normalizer_data(tmp_path, override, count):
         ("eval_episodes=0", "eval_episodes must be >= 1, got 0"),
         ("rollout_batch=2", "rollout_batch must divide episodes; got rollout_batch=2, episodes=3"),
         ("rollout_batch=0", "rollout_batch must be >= 1, got 0"),
-        ("normalizer_data=all", "Unknown normalizer_data 'all'; allowed: rollout, sampled"),
+        ("normalizer_data=all", "Unknown normalizer_data 'all'; allowed: sampled, rollout"),
+        ("schedule=batch", "Unknown schedule 'batch'; allowed: cycle, episode"),
+        (("schedule=episode", "rollout_batch=1"), "rollout_batch=1 applies to schedule=cycle only"),
         ("resume=true", "no checkpoint"),
     ],
 )
 def test_bad_config_stops_before_work(tmp_path, override, message):
-    cfg = config(override, f"out={tmp_path / 'run'}")
+    overrides = override if isinstance(override, tuple) else (override,)
+    cfg = config(*overrides, f"out={tmp_path / 'run'}")
     if message is None:
         hgg.check_config(cfg)
         return

@@ -36,7 +36,7 @@ class HGGGoalProposer:
     all targets x pool x time at once.
 
     Pool sizes: while the pool is empty, :meth:`propose` returns the targets
-    themselves (no noise). As in the authors' code, a pool of ``n`` trajectories
+    themselves (with the goal noise only if ``noise_on_empty_pool``). As in the authors' code, a pool of ``n`` trajectories
     with ``n < max(K, pool.pool_size)`` is padded by cyclic repetition
     (:meth:`TrajectoryPool.padded_indices`) to that many candidates, so a
     trajectory can then serve several targets (as many as its copies, solved as
@@ -70,6 +70,9 @@ class HGGGoalProposer:
             Defaults to ``None``.
         distance (callable, optional): broadcasting goal distance ``d``.
             Defaults to :func:`~torchrl_hgg.distances.euclidean_distance`.
+        noise_on_empty_pool (bool, optional): add the goal noise to the
+            targets while the pool is empty, as the authors' code does.
+            Defaults to ``False``.
         generator (torch.Generator, optional): source of the goal noise.
             Defaults to ``None`` (the global generator).
         observation_key (NestedKey, optional): observation entry read by the
@@ -113,6 +116,7 @@ class HGGGoalProposer:
         goal_noise_std: float = 0.0,
         goal_noise_dims: Sequence[int] | None = None,
         distance=euclidean_distance,
+        noise_on_empty_pool: bool = False,
         generator: torch.Generator | None = None,
         observation_key: NestedKey = "observation",
         desired_goal_key: NestedKey = "desired_goal",
@@ -138,6 +142,8 @@ class HGGGoalProposer:
             raise ValueError(f"pool must be a TrajectoryPool, got {type(pool).__name__}.")
         if not callable(distance):
             raise ValueError(f"distance must be callable, got {distance!r}.")
+        if not isinstance(noise_on_empty_pool, bool):
+            raise ValueError(f"noise_on_empty_pool must be a bool, got {noise_on_empty_pool!r}.")
         self.actor = actor
         self.critic = critic
         self.pool = pool
@@ -148,6 +154,7 @@ class HGGGoalProposer:
         self.goal_noise_std = float(goal_noise_std)
         self.goal_noise_dims = goal_noise_dims
         self.distance = distance
+        self.noise_on_empty_pool = noise_on_empty_pool
         self.generator = generator
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
@@ -220,8 +227,8 @@ class HGGGoalProposer:
 
         Returns:
             the exploration goals, ``[K, goal_dim]``, on the device and with the
-            dtype of ``desired_goal``; the targets themselves while the pool is
-            empty.
+            dtype of ``desired_goal``; the targets themselves (plus noise with
+            ``noise_on_empty_pool``) while the pool is empty.
         """
         if desired_goal.ndim != 2 or desired_goal.shape[0] < 1:
             raise ValueError(
@@ -235,6 +242,8 @@ class HGGGoalProposer:
             )
         if len(self.pool) == 0:
             self.last_match = None
+            if self.noise_on_empty_pool:
+                return self._add_noise(desired_goal)
             return desired_goal.clone()
         data = self.pool.trajectories()
         achieved_goals = data["achieved_goals"]

@@ -2,16 +2,70 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from functools import partial
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import DoubleToFloat, EnvBase, TransformedEnv
 from torchrl.envs.libs.gym import GymWrapper, default_info_dict_reader
 
-GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+class _PartialSyncVectorEnv(gym.vector.SyncVectorEnv):
+    """A sync vector env (autoreset disabled) that can step a subset of its envs.
+
+    While ``stepping`` holds a boolean mask, :meth:`step` advances only the
+    masked envs; the others keep their observation and done flags, with a zero
+    reward. This lets a schedule run the episodes of envs reset together one
+    after another, each with the policy of its own moment.
+    """
+
+    stepping: np.ndarray | None = None
+
+    def step(self, actions):
+        if self.stepping is None:
+            return super().step(actions)
+        infos = {}
+        self._rewards[:] = 0.0
+        for i in np.flatnonzero(self.stepping):
+            if self._autoreset_envs[i]:
+                raise RuntimeError(f"env {i} is done: reset it before stepping it again.")
+            (
+                self._env_obs[i],
+                self._rewards[i],
+                self._terminations[i],
+                self._truncations[i],
+                info,
+            ) = self.envs[i].step(actions[i])
+            infos = self._add_info(infos, info, i)
+            self._autoreset_envs[i] = self._terminations[i] or self._truncations[i]
+        self._observations = gym.vector.utils.concatenate(
+            self.single_observation_space, self._env_obs, self._observations
+        )
+        return (
+            copy.deepcopy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
+
+
+class _GoalGymWrapper(GymWrapper):
+    """``GymWrapper`` that honours TorchRL's partial steps (a ``"_step"`` mask) on a batch."""
+
+    def _step(self, tensordict):
+        stepping = tensordict.get("_step", None)
+        if stepping is None or not isinstance(self._env, _PartialSyncVectorEnv):
+            return super()._step(tensordict)
+        self._env.stepping = stepping.reshape(-1).cpu().numpy()
+        try:
+            return super()._step(tensordict)
+        finally:
+            self._env.stepping = None
 
 
 def _make_gym(env_id: str, **kwargs) -> gym.Env:
@@ -31,6 +85,9 @@ def make_goal_env(
     whose autoreset is disabled: TorchRL then resets only the envs it is asked to,
     and the terminal ``("next", ...)`` observation is the real last state (the
     default NEXT_STEP autoreset of ``GymEnv(num_envs=...)`` zero-fills it).
+    Batched copies support TorchRL's partial steps: an ``env.step`` whose input
+    holds a boolean ``"_step"`` mask of the batch shape advances only those
+    copies (the others keep their observation, with a zero reward).
 
     Args:
         env_id (str): a registered gymnasium id whose observation is a dict with
@@ -48,17 +105,22 @@ def make_goal_env(
         >>> td = env.reset()
         >>> td["desired_goal"].shape, td["desired_goal"].dtype
         (torch.Size([2, 3]), torch.float32)
+        >>> td["action"] = env.action_spec.rand()
+        >>> td["_step"] = torch.tensor([False, True])  # step the second copy only
+        >>> moved = env.step(td)["next", "observation"] != td["observation"]
+        >>> moved.any(-1).tolist()
+        [False, True]
     """
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}.")
     if num_envs == 1:
         base = _make_gym(env_id, **gym_kwargs)
     else:
-        base = gym.vector.SyncVectorEnv(
+        base = _PartialSyncVectorEnv(
             [partial(_make_gym, env_id, **gym_kwargs) for _ in range(num_envs)],
             autoreset_mode=gym.vector.AutoresetMode.DISABLED,
         )
-    env = GymWrapper(base, device=device)
+    env = _GoalGymWrapper(base, device=device)
     batch_shape = () if num_envs == 1 else (num_envs,)
     success_spec = Composite(
         is_success=Unbounded(batch_shape, dtype=torch.float32), shape=batch_shape

@@ -1,0 +1,35 @@
+"""The recipe's figures do not change by accident: short runs against a stored reference.
+
+The reference (``tests/data/invariance_reference.json``) was made by
+``tests/data/make_invariance_reference.py``; a change meant to alter learning
+regenerates it and says so, any other change must leave every column equal.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from invariance import CONFIGS, TIMING_COLUMNS, run_config
+
+REFERENCE = json.loads((Path(__file__).parent / "data" / "invariance_reference.json").read_text())
+
+
+def read_rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_run_matches_reference(tmp_path, name):
+    reference = REFERENCE[name]
+    assert reference["overrides"] == CONFIGS[name], "the reference was made with other overrides"
+    out = run_config(reference["overrides"], tmp_path / name)
+    progress = [
+        {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+        for row in read_rows(out / "progress.csv")
+    ]
+    # Updates start inside the run: the warm-up's end is part of what is compared.
+    assert progress[0]["loss_value"] == "nan" and progress[-1]["loss_value"] != "nan"
+    assert progress == reference["progress"]
+    assert read_rows(out / "proposals.csv") == reference["proposals"]
