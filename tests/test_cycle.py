@@ -52,7 +52,15 @@ class VersionedPolicy(TensorDictModuleBase):
 
 
 def make_cycle(
-    schedule, *, episodes=4, num_envs=None, warmup_steps=0, pool=None, env=None, policy=None, **kwargs
+    schedule,
+    *,
+    episodes=4,
+    num_envs=None,
+    warmup_steps=0,
+    pool=None,
+    env=None,
+    policy=None,
+    **kwargs,
 ):
     step = CountingStep()
     env = env or make_point_env(num_envs=num_envs or episodes, seed=0)
@@ -106,7 +114,10 @@ def test_episode_schedule_runs_each_env_from_its_own_reset():
     # Each step starts where the previous one ended: no env moved while another stepped.
     assert torch.equal(episodes["observation"][:, 1:], episodes["next", "observation"][:, :-1])
     assert bool((episodes["next", "observation"][:, -1] != first["observation"]).any(-1).all())
-    assert episodes["next", "truncated"][:, -1].all() and not episodes["next", "truncated"][:, :-1].any()
+    assert (
+        episodes["next", "truncated"][:, -1].all()
+        and not episodes["next", "truncated"][:, :-1].any()
+    )
 
 
 def test_warmup_uses_random_actions_and_no_updates():
@@ -155,7 +166,9 @@ def test_episode_schedule_matches_distinct_trajectories_and_feeds_the_pool_after
     )
     pool = TrajectoryPool(pool_size=4, threshold=0.01)  # full: no padding, capacity 1 each
     proposer = HGGGoalProposer(actor, critic, pool, d_max=2.0)
-    env = TransformedEnv(make_point_env(num_envs=4, seed=0), HGGTransform(proposer, point_reward_fn()))
+    env = TransformedEnv(
+        make_point_env(num_envs=4, seed=0), HGGTransform(proposer, point_reward_fn())
+    )
     cycle, _, _ = make_cycle("episode", env=env, pool=pool)
     first = cycle.run()["episodes"]
     assert len(pool) == 4 and proposer.last_match is None  # empty pool at the first reset
@@ -204,4 +217,10 @@ def test_optimizer_step_contract():
     env = make_point_env(num_envs=2, seed=0)
     buffer = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn()), capacity=10)
     with pytest.raises(ValueError, match="optimizer_step must have an update_target\\(\\) method"):
-        TrainingCycle(env, VersionedPolicy(CountingStep()), buffer, object.__new__(type("S", (), {"update": lambda s, b: None})), episodes=2)
+        TrainingCycle(
+            env,
+            VersionedPolicy(CountingStep()),
+            buffer,
+            object.__new__(type("S", (), {"update": lambda s, b: None})),
+            episodes=2,
+        )

@@ -284,7 +284,11 @@ class TrainingCycle:
                     outputs = {key: acted.get(key) for key in self._policy_out_keys}
                 for key, value in outputs.items():
                     full = state.get(key, None)
-                    full = value.new_zeros(env.batch_size + value.shape) if full is None else full.clone()
+                    full = (
+                        value.new_zeros(env.batch_size + value.shape)
+                        if full is None
+                        else full.clone()
+                    )
                     full[index] = value
                     state.set(key, full)
                 state.set("_step", stepping)
