@@ -10,7 +10,7 @@ the recipe's loop (``recipes/hgg.py``) with a timer around each phase:
 - ``store``: buffer extend and normaliser update,
 - ``sample``: the 1,000 HER minibatches of the cycle,
 - ``updates``: the 1,000 DDPG updates and 50 target updates of the recipe's
-  updater (the fused implementation),
+  optimisation step (the fused implementation),
 - ``updates_loss_module``: the same for a second agent with the same initial
   parameters and the loss-module implementation, fed the same minibatches
   (the two alternate which goes first); it is not part of ``total``,
@@ -56,7 +56,7 @@ from factories import (  # noqa: E402
 from hgg import Config  # noqa: E402
 from results_file import merge_results  # noqa: E402
 
-from torchrl_hgg.agent import DDPGHERUpdater  # noqa: E402
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep  # noqa: E402
 
 CONFIGS = {
     "hgg+ebp": dict(method="hgg", prioritization="energy"),
@@ -83,7 +83,7 @@ def run(options: dict, cycles: int) -> dict[str, float]:
     nets, loss_module, updater, exploration = make_agent(cfg, train_env)
     seed_everything(cfg.seed)
     twin, twin_loss, *_ = make_agent(cfg, train_env)
-    twin_updater = DDPGHERUpdater(
+    twin_updater = DDPGOptimizerStep(
         twin_loss,
         obs_normalizer=twin.obs_normalizer,
         goal_normalizer=twin.goal_normalizer,

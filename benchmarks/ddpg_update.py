@@ -31,7 +31,9 @@ import torch
 from results_file import merge_results  # noqa: E402
 from tensordict import TensorDict
 
-from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, UpdateImplementation, make_actor_critic
+from torchrl_hgg.loss import HERDDPGLoss
+from torchrl_hgg.networks import make_actor_critic
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep, UpdateImplementation
 
 OBS, GOAL, ACTION, HIDDEN, BATCH = 25, 3, 4, (256, 256, 256), 256
 BLOCKS, PER_BLOCK = 30, 5
@@ -57,12 +59,12 @@ def fetch_batch(gen: torch.Generator) -> TensorDict:
     )
 
 
-def make_updater(implementation) -> DDPGHERUpdater:
+def make_updater(implementation) -> DDPGOptimizerStep:
     torch.manual_seed(0)
     nets = make_actor_critic(OBS, GOAL, ACTION, hidden_sizes=HIDDEN)
     nets.obs_normalizer.update(1 + 2 * torch.randn(10_000, OBS))
     nets.goal_normalizer.update(torch.randn(10_000, GOAL))
-    return DDPGHERUpdater(
+    return DDPGOptimizerStep(
         HERDDPGLoss(nets.actor, nets.critic),
         obs_normalizer=nets.obs_normalizer,
         goal_normalizer=nets.goal_normalizer,
@@ -120,7 +122,7 @@ def matmul_floor(products) -> tuple[float, float, float]:
     return flops, times["shapes"], times["dense"]
 
 
-def adam_ms(updater: DDPGHERUpdater, batch: TensorDict) -> float:
+def adam_ms(updater: DDPGOptimizerStep, batch: TensorDict) -> float:
     updater.update(batch)  # leaves gradients in place
 
     def step():
@@ -137,7 +139,7 @@ def time_updates(batch: TensorDict, threads: int, blocks: int) -> dict[str, floa
     return blocks_ms(fns, blocks=blocks)
 
 
-def compiled_update(updater: DDPGHERUpdater):
+def compiled_update(updater: DDPGOptimizerStep):
     """The fused update with its losses in one ``torch.compile``d graph.
 
     A compiled graph is one autograd node, so the actor loss cannot be
@@ -145,8 +147,8 @@ def compiled_update(updater: DDPGHERUpdater):
     evaluates the critic on the policy action with detached parameters and
     back-propagates the sum of the losses.
     """
-    loss, actor, critic = updater.loss_module, updater._actor, updater._critic
-    target_actor, target_critic = updater._target_actor, updater._target_critic
+    loss = updater.loss_module
+    actor, critic, target_actor, target_critic = loss.direct_networks()
     gamma, (low, high) = loss.value_estimator.gamma, loss.return_bounds
 
     @torch.compile

@@ -46,7 +46,9 @@ from her_sampler import fetch_sized_episodes  # noqa: E402
 from results_file import merge_results  # noqa: E402
 
 from torchrl_hgg import make_env, make_reward_fn  # noqa: E402
-from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, make_actor_critic  # noqa: E402
+from torchrl_hgg.loss import HERDDPGLoss  # noqa: E402
+from torchrl_hgg.networks import make_actor_critic  # noqa: E402
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep  # noqa: E402
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer  # noqa: E402
 
 OBS, GOAL, ACTION, HORIZON, EVAL_EPISODES = 25, 3, 4, 50, 100
@@ -55,7 +57,7 @@ UPDATES, UPDATES_PER_TARGET = 1000, 20
 
 def measure_overlap(repeats: int) -> dict:
     nets = make_actor_critic(OBS, GOAL, ACTION)
-    updater = DDPGHERUpdater(
+    updater = DDPGOptimizerStep(
         HERDDPGLoss(nets.actor, nets.critic),
         obs_normalizer=nets.obs_normalizer,
         goal_normalizer=nets.goal_normalizer,

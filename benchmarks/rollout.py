@@ -32,7 +32,8 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_hgg import env_id, make_env
-from torchrl_hgg.agent import HERExploration, make_actor_critic
+from torchrl_hgg.exploration import HERExploration
+from torchrl_hgg.networks import make_actor_critic
 
 K, HORIZON, REPEATS = 50, 50, 5
 TASK, DISTRIBUTION = "FetchPush", "interval"
@@ -119,7 +120,7 @@ def main():
     obs_dim = env.observation_spec["observation"].shape[-1]
     goal_dim = env.observation_spec["desired_goal"].shape[-1]
     nets = make_actor_critic(obs_dim, goal_dim, env.action_spec.shape[-1])
-    exploration = HERExploration()
+    exploration = HERExploration(nets.actor)
     policy = TensorDictSequential(nets.actor, exploration)
     envs = raw_vector_env()
     seeds = iter(range(10_000))

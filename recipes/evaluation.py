@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_hgg import make_env
-from torchrl_hgg.agent import make_actor_critic
+from torchrl_hgg.networks import make_actor_critic
 
 
 def evaluate(eval_env: EnvBase, actor, horizon: int) -> tuple[float, float]:

@@ -2,24 +2,21 @@
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torchrl.envs import EnvBase
 
 from torchrl_hgg import env_id, make_env, make_reward_fn
-from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, HERExploration, make_actor_critic
 from torchrl_hgg.distances import estimate_goal_diameter
-from torchrl_hgg.envs.tasks import GOAL_KINDS
+from torchrl_hgg.envs.tasks import task_spec
+from torchrl_hgg.exploration import HERExploration
+from torchrl_hgg.loss import HERDDPGLoss
+from torchrl_hgg.networks import make_actor_critic
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
 from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
 from torchrl_hgg.transforms import HGGTransform
-
-# Appendix C.2: HGG adds N(0, 0.05) to the x, y coordinates of its goals on Fetch;
-# the authors clip EBP energy gains at 0.5 on Fetch and at 2.5 on Hand tasks.
-POSITION_NOISE_DIMS = (0, 1)
-ENERGY_CLIP = {"position": 0.5, "quaternion": 2.5}
 
 
 def make_envs(cfg):
@@ -54,15 +51,8 @@ def make_agent(cfg, env: EnvBase):
         action_high=high,
         hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
     )
-    loss = HERDDPGLoss(
-        nets.actor,
-        nets.critic,
-        gamma=cfg.gamma,
-        action_l2=cfg.action_l2,
-        action_low=low,
-        action_high=high,
-    )
-    updater = DDPGHERUpdater(
+    loss = HERDDPGLoss(nets.actor, nets.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
+    optimizer_step = DDPGOptimizerStep(
         loss,
         obs_normalizer=nets.obs_normalizer,
         goal_normalizer=nets.goal_normalizer,
@@ -71,21 +61,19 @@ def make_agent(cfg, env: EnvBase):
         polyak=cfg.polyak,
         implementation=cfg.update_implementation,
     )
-    exploration = HERExploration(
-        action_low=low, action_high=high, noise_std=cfg.noise_eps, random_eps=cfg.random_eps
-    )
-    return nets, loss, updater, exploration
+    exploration = HERExploration(nets.actor, noise_std=cfg.noise_eps, random_eps=cfg.random_eps)
+    return nets, loss, optimizer_step, exploration
 
 
 def make_buffer(cfg) -> tuple[TrajectoryReplayBuffer, HERSampler]:
     reward_fn = make_reward_fn(env_id(cfg.task, cfg.distribution))
     energy_fn = None
     if cfg.prioritization == "energy":
-        kind = GOAL_KINDS[cfg.task]
+        spec = task_spec(cfg.task, cfg.distribution)
         energy_fn = TrajectoryEnergy(
-            goal_kind=kind,
-            height_index=2 if kind == "position" else None,
-            clip_energy=ENERGY_CLIP[kind],
+            goal_kind=spec.goal_kind,
+            height_index=spec.height_index,
+            clip_energy=spec.energy_clip,
         )
     sampler = HERSampler(
         reward_fn,
@@ -112,18 +100,18 @@ def goal_space_diameter(eval_env: EnvBase, resets: int = 5) -> float:
 def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase):
     """Pool, proposer and the transform that puts HGG's goals into ``train_env``."""
     pool = TrajectoryPool(cfg.pool_size, threshold=cfg.pool_threshold)
-    position_goals = GOAL_KINDS[cfg.task] == "position"
+    spec = task_spec(cfg.task, cfg.distribution)
     generator = torch.Generator().manual_seed(cfg.seed)
     proposer = HGGGoalProposer(
         nets.actor,
         nets.critic,
         pool,
-        d_max=goal_space_diameter(eval_env),
+        d_max=goal_space_diameter(eval_env, spec.diameter_resets),
         gamma=cfg.gamma,
         c=cfg.hgg_c,
         L=cfg.hgg_L,
-        goal_noise_std=cfg.goal_noise if position_goals else 0.0,
-        goal_noise_dims=POSITION_NOISE_DIMS if position_goals else None,
+        goal_noise_std=cfg.goal_noise if spec.goal_noise_dims else 0.0,
+        goal_noise_dims=spec.goal_noise_dims or None,
         noise_on_empty_pool=cfg.goal_noise_empty_pool,
         generator=generator,
     )
@@ -148,7 +136,7 @@ def set_env_rng_states(env: EnvBase, states: list[dict]) -> None:
 
 
 def episode_length(cfg) -> int:
-    return gym.spec(env_id(cfg.task, cfg.distribution)).max_episode_steps
+    return task_spec(cfg.task, cfg.distribution).horizon
 
 
 def seed_everything(seed: int) -> None:

@@ -58,7 +58,7 @@ from plot import plot_curves, plot_goals  # noqa: E402
 
 from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id  # noqa: E402
 from torchrl_hgg.cycle import NormalizerData, Schedule, TrainingCycle  # noqa: E402
-from torchrl_hgg.envs.tasks import GOAL_KINDS  # noqa: E402
+from torchrl_hgg.envs.tasks import task_spec  # noqa: E402
 
 METHODS = ("hgg", "her")
 PRIORITIZATIONS = ("none", "energy")
@@ -183,10 +183,11 @@ def check_config(cfg: Config) -> None:
         )
     if cfg.warmup_steps < 0:
         raise ValueError(f"warmup_steps must be >= 0, got {cfg.warmup_steps}.")
-    if cfg.prioritization == "energy" and GOAL_KINDS[cfg.task] not in ("position", "quaternion"):
+    spec = task_spec(cfg.task, cfg.distribution)
+    if cfg.prioritization == "energy" and spec.energy_clip is None:
         raise ValueError(
             f"prioritization='energy' needs position or quaternion goals; {cfg.task} has "
-            f"{GOAL_KINDS[cfg.task]} goals: use prioritization=none."
+            f"{spec.goal_kind.value} goals: use prioritization=none."
         )
     if cfg.resume:
         if not (Path(cfg.out) / "checkpoint.pt").exists():

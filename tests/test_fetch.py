@@ -7,9 +7,9 @@ import pytest
 
 import torchrl_hgg  # noqa: F401
 from torchrl_hgg.envs.fetch import WALL_GEOM, FetchPushTaskEnv, Wall
-from torchrl_hgg.envs.tasks import SPECS, env_id
+from torchrl_hgg.envs.tasks import TASK_SPECS, env_id
 
-OBSTACLE_KWARGS = SPECS[("FetchPush", "obstacle")][1]
+OBSTACLE_KWARGS = TASK_SPECS[("FetchPush", "obstacle")].kwargs
 
 
 def wall_box(env):

@@ -1,5 +1,6 @@
 import itertools
 import math
+import warnings
 
 import pytest
 import torch
@@ -275,3 +276,46 @@ def test_goal_dimension_must_match_the_pool():
         ValueError, match="targets' goals have 3 dimensions, the pool's trajectories 2"
     ):
         proposer.propose(torch.zeros(2, 3), torch.zeros(2, 3))
+
+
+def test_noise_on_an_empty_pool_only_when_asked():
+    initial, goal = targets(6)
+    *_, quiet = make_proposer(TrajectoryPool(), goal_noise_std=0.05, goal_noise_dims=(0,))
+    assert torch.equal(quiet.propose(initial, goal), goal)
+    *_, noisy = make_proposer(
+        TrajectoryPool(), goal_noise_std=0.05, goal_noise_dims=(0,), noise_on_empty_pool=True
+    )
+    proposed = noisy.propose(initial, goal)
+    assert torch.equal(proposed[:, 1:], goal[:, 1:]) and not torch.equal(proposed, goal)
+
+
+def test_warns_when_the_pool_is_never_fed():
+    *_, proposer = make_proposer(TrajectoryPool(), warn_unfed_after=3)
+    initial, goal = targets(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        proposer.propose(initial, goal)
+        proposer.propose(initial, goal)
+    with pytest.warns(UserWarning, match="never offered a trajectory"):
+        proposer.propose(initial, goal)
+    # A pool that was offered trajectories, none of which moved, is fed: no warning.
+    fed = TrajectoryPool(threshold=10.0)
+    fed.extend(torch.zeros(2, 3, goal.shape[-1]), initial_observation=torch.zeros(2, 4))
+    assert len(fed) == 0 and fed.offered == 2
+    *_, proposer = make_proposer(fed, warn_unfed_after=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        proposer.propose(initial, goal)
+
+
+def test_state_dict_round_trip_with_weights_only(tmp_path):
+    *_, proposer = make_proposer(
+        tagged_pool(5, 4), goal_noise_std=0.1, generator=torch.Generator().manual_seed(3)
+    )
+    torch.save(proposer.state_dict(), tmp_path / "proposer.pt")
+    *_, fresh = make_proposer(
+        TrajectoryPool(), goal_noise_std=0.1, generator=torch.Generator().manual_seed(9)
+    )
+    fresh.load_state_dict(torch.load(tmp_path / "proposer.pt", weights_only=True))
+    initial, goal = targets(3)
+    assert torch.equal(fresh.propose(initial, goal), proposer.propose(initial, goal))

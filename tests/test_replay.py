@@ -1,11 +1,8 @@
-import math
-
 import pytest
 import torch
 from tensordict import TensorDict
 
 from torchrl_hgg.replay import (
-    GoalKind,
     HERSampler,
     HERStrategy,
     Prioritization,
@@ -170,77 +167,6 @@ def test_real_rollout_rewards_consistent():
     assert torch.equal(batch["observation"], episodes["observation"][row, step])
 
 
-def energy_by_loop(ag, kind="position", height_index=2, clip=0.5, dt=0.04, g=9.81, m=1.0):
-    """The formula of TrajectoryEnergy, one step at a time, for one trajectory ag_0..ag_T."""
-    horizon = len(ag) - 1
-    energies = []
-    for t in range(horizon):
-        e = 0.0
-        if kind in ("position", "pose"):
-            pos, nxt = (
-                ag[t][:3] if kind == "pose" else ag[t],
-                ag[t + 1][:3] if kind == "pose" else ag[t + 1],
-            )
-            e += g * m * (float(nxt[height_index]) - float(ag[0][height_index]))
-            e += (
-                0.5
-                * m
-                * sum(((float(b) - float(a)) / dt) ** 2 for a, b in zip(pos, nxt, strict=True))
-            )
-        if kind in ("quaternion", "pose"):
-            q, nq = (ag[t][3:], ag[t + 1][3:]) if kind == "pose" else (ag[t], ag[t + 1])
-            for a, b in zip(euler(q), euler(nq), strict=True):
-                d = (b - a + math.pi) % (2 * math.pi) - math.pi
-                e += 0.5 * (d / dt) ** 2
-        energies.append(e)
-    previous = [0.0] + energies[:-1]
-    return sum(min(max(e - p, 0.0), clip) for e, p in zip(energies, previous, strict=True))
-
-
-def euler(q):
-    w, x, y, z = (float(v) for v in q)
-    return (
-        math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-        math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-        math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
-    )
-
-
-@pytest.mark.parametrize("kind", ["position", "quaternion", "pose"])
-def test_energy_matches_loop(kind):
-    gen = torch.Generator().manual_seed(1)
-    dim = {"position": 3, "quaternion": 4, "pose": 7}[kind]
-    ag = torch.cumsum(0.01 * torch.randn(3, 9, dim, generator=gen), 1)
-    if kind != "position":
-        quat = ag[..., -4:] + torch.tensor([1.0, 0.0, 0.0, 0.0])
-        ag[..., -4:] = quat / quat.norm(dim=-1, keepdim=True)
-    energy_fn = TrajectoryEnergy(goal_kind=kind, clip_energy=2.5)
-    energy = energy_fn(ag[:, :-1], ag[:, 1:])
-    expected = torch.tensor([energy_by_loop(a, kind, clip=2.5) for a in ag])
-    assert energy.shape == (3,)
-    torch.testing.assert_close(energy, expected, rtol=1e-4, atol=1e-6)
-    assert (energy > 0).all()
-
-
-def test_energy_clipping_and_potential():
-    ag = torch.zeros(1, 4, 3)
-    ag[0, 2:, 2] = 0.1  # lifted 10 cm at step 2: E = [0, 4.106, 0.981]
-    assert TrajectoryEnergy()(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(0.5)
-    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() == pytest.approx(
-        3.125 + 0.981, abs=1e-3
-    )
-
-
-def test_free_fall_gains_no_energy():
-    dt, g = 0.04, 9.81
-    t = torch.arange(12.0) * dt
-    ag = torch.zeros(1, 12, 3)
-    ag[0, :, 2] = 1.0 - 0.5 * g * t**2  # dropped from rest
-    assert TrajectoryEnergy(clip_energy=10)(ag[:, :-1], ag[:, 1:]).item() < 0.05
-    # a height of 2 (no potential) on 2-D goals
-    assert TrajectoryEnergy(height_index=None)(ag[:, :-1, :2], ag[:, 1:, :2]).item() == 0
-
-
 def moving_episodes(speeds, horizon=T):
     """Episodes of 3-D goals moving at constant acceleration `speed` along x: energy grows with it."""
     num = len(speeds)
@@ -306,7 +232,6 @@ def test_options_accept_strings():
     assert sampler.strategy is HERStrategy.FINAL
     assert sampler.prioritization is Prioritization.ENERGY
     assert isinstance(sampler.energy_fn, TrajectoryEnergy)
-    assert TrajectoryEnergy(goal_kind="pose").goal_kind is GoalKind.POSE
 
 
 @pytest.mark.parametrize(
@@ -326,11 +251,6 @@ def test_options_accept_strings():
             "batch_size",
         ),
         (lambda: TrajectoryReplayBuffer(sampler="her"), "sampler"),
-        (lambda: TrajectoryEnergy(clip_energy=-1.0), "clip_energy"),
-        (lambda: TrajectoryEnergy(dt=0), "dt"),
-        (lambda: TrajectoryEnergy(goal_kind="euler"), "'euler'"),
-        (lambda: TrajectoryEnergy(height_index=-1), "height_index"),
-        (lambda: TrajectoryEnergy(goal_kind="pose", height_index=5), "height_index"),
     ],
 )
 def test_bad_hyperparameters_raise(make, match):
@@ -347,5 +267,35 @@ def test_bad_sample_calls_raise():
         buffer.sample(0)
     with pytest.raises(ValueError, match="batch size"):
         buffer.extend(tagged_episodes(0, 2).unsqueeze(0))
-    with pytest.raises(ValueError, match="do not fit"):
-        TrajectoryEnergy(goal_kind="quaternion")(torch.zeros(2, 3, 3), torch.zeros(2, 3, 3))
+
+
+@pytest.mark.parametrize("stored", [3, 20, 26])  # partly filled, exactly full, wrapped
+def test_state_dict_keeps_filled_rows_and_resumes_exactly(tmp_path, stored):
+    buffer = make_buffer(prioritization="energy")
+    buffer.extend(tagged_episodes(0, stored))
+    torch.save(buffer.state_dict(), tmp_path / "buffer.pt")
+    saved = torch.load(tmp_path / "buffer.pt", weights_only=True)
+    rows = {v.shape[0] for v in saved["_storage"]["_storage"].values()}
+    assert rows == {min(stored, 20)}
+    restored = make_buffer(prioritization="energy")
+    restored.load_state_dict(saved)
+    assert len(restored) == len(buffer)
+    for each in (buffer, restored):
+        each.extend(tagged_episodes(100, 4))  # the next writes land in the same rows
+        each.set_rng(torch.Generator().manual_seed(5))
+    torch.manual_seed(1)
+    first = buffer.sample()
+    torch.manual_seed(1)
+    second = restored.sample()
+    assert torch.equal(first["achieved_goal"], second["achieved_goal"])
+    assert torch.equal(first["desired_goal"], second["desired_goal"])
+    with pytest.raises(ValueError, match="more than this buffer's capacity=5"):
+        make_buffer(capacity=5).load_state_dict(
+            {
+                **saved,
+                "_storage": {
+                    **saved["_storage"],
+                    "_storage": buffer.state_dict()["_storage"]["_storage"],
+                },
+            }
+        )

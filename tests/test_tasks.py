@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 import torchrl_hgg
 from torchrl_hgg import DISTRIBUTIONS, TASKS, env_id, make_env
 from torchrl_hgg.envs.hand import z_rotation
-from torchrl_hgg.envs.tasks import SPECS
+from torchrl_hgg.envs.tasks import TASK_SPECS, GoalKind, task_spec
 
 RESETS = 300
 
@@ -192,12 +192,12 @@ def test_hand_reach_meeting_point_shifted_along_one_axis():
 
 
 def test_every_pair_registered_and_makeable():
-    for task, distribution in SPECS:
+    for task, distribution in TASK_SPECS:
         name = env_id(task, distribution)
         assert name == f"torchrl_hgg/{task}-{distribution}-v0"
         assert name in gym.registry
-    assert {t for t, _ in SPECS} == set(TASKS)
-    assert {d for _, d in SPECS} == set(DISTRIBUTIONS)
+    assert {t for t, _ in TASK_SPECS} == set(TASKS)
+    assert {d for _, d in TASK_SPECS} == set(DISTRIBUTIONS)
 
 
 @pytest.mark.parametrize(
@@ -270,3 +270,22 @@ def test_batched_terminal_observations_are_real():
 
 def test_package_exports():
     assert torchrl_hgg.make_env is make_env
+
+
+def test_task_specs_agree_with_the_envs():
+    goal_sizes = {GoalKind.POSITION: 3, GoalKind.QUATERNION: 4, GoalKind.FINGERTIPS: 15}
+    checked = set()
+    for (task, distribution), spec in TASK_SPECS.items():
+        assert (spec.task, spec.distribution) == (task, distribution)
+        assert gym.spec(spec.env_id).max_episode_steps == spec.horizon
+        assert spec.energy_clip is None or spec.goal_kind is not GoalKind.FINGERTIPS
+        if task not in checked:
+            env = gym.make(spec.env_id)
+            assert env.observation_space["desired_goal"].shape == (goal_sizes[spec.goal_kind],)
+            assert all(d < goal_sizes[spec.goal_kind] for d in spec.goal_noise_dims)
+            env.close()
+            checked.add(task)
+    assert checked == set(TASKS)
+    assert task_spec("HandReach").energy_clip is None
+    assert task_spec("FetchSlide", "standard").goal_noise_dims == (0, 1)
+    assert task_spec("HandManipulatePenRotate").goal_noise_dims == ()

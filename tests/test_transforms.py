@@ -5,7 +5,10 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type, step_mdp
 
-from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, HERExploration, make_actor_critic
+from torchrl_hgg.exploration import HERExploration
+from torchrl_hgg.loss import HERDDPGLoss
+from torchrl_hgg.networks import make_actor_critic
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
@@ -208,7 +211,7 @@ def test_state_dict_round_trip():
     torch.save(transform.state_dict(), buffer)
     buffer.seek(0)
     other = make_transform(TrajectoryPool())
-    other.load_state_dict(torch.load(buffer, weights_only=False))
+    other.load_state_dict(torch.load(buffer, weights_only=True))
     assert len(other.proposer.pool) == len(proposer.pool)
 
 
@@ -241,7 +244,7 @@ def test_hgg_learns_the_far_point_goal():
     env = make_point_env(num_envs=envs, seed=0)
     test_env = make_point_env(num_envs=100, seed=1)
     nets = make_actor_critic(2, 2, 2, hidden_sizes=(64, 64, 64))
-    updater = DDPGHERUpdater(
+    updater = DDPGOptimizerStep(
         HERDDPGLoss(nets.actor, nets.critic),
         obs_normalizer=nets.obs_normalizer,
         goal_normalizer=nets.goal_normalizer,
@@ -259,7 +262,7 @@ def test_hgg_learns_the_far_point_goal():
         generator=torch.Generator().manual_seed(0),
     )
     env.append_transform(HGGTransform(proposer, point_reward_fn()))
-    explore = TensorDictSequential(nets.actor, HERExploration())
+    explore = TensorDictSequential(nets.actor, HERExploration(nets.actor))
     success, goal_distance = [], []
     for cycle in range(40):
         with torch.no_grad():

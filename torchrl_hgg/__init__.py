@@ -3,24 +3,21 @@
 - environments: :func:`make_env` (the paper's task distributions),
 - HER backbone: :class:`TrajectoryReplayBuffer`, :class:`HERSampler`,
   :class:`RunningNormalizer`, :func:`make_actor_critic`, :class:`HERDDPGLoss`,
-  :class:`HERExploration`, :class:`DDPGHERUpdater`,
+  :class:`HERExploration`, :class:`DDPGOptimizerStep`,
 - HGG: :class:`TrajectoryPool`, :class:`HGGGoalProposer`,
   :func:`bipartite_matching`, :class:`HGGTransform`.
 """
 
 import gymnasium_robotics  # noqa: F401  (registers the simulator's Fetch and Hand envs)
 
-from torchrl_hgg.agent import (
-    DDPGHERUpdater,
-    HERDDPGLoss,
-    HERExploration,
-    UpdateImplementation,
-    make_actor_critic,
-)
 from torchrl_hgg.distances import estimate_goal_diameter, euclidean_distance
 from torchrl_hgg.envs import DISTRIBUTIONS, TASKS, env_id, make_env, make_goal_env, make_reward_fn
+from torchrl_hgg.exploration import HERExploration
+from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.matching import assignment_distance, bipartite_matching, task_set_distance
+from torchrl_hgg.networks import make_actor_critic
 from torchrl_hgg.normalizer import RunningNormalizer
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep, UpdateImplementation
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
 from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
@@ -29,7 +26,7 @@ from torchrl_hgg.transforms import HGGTransform
 __all__ = [
     "DISTRIBUTIONS",
     "TASKS",
-    "DDPGHERUpdater",
+    "DDPGOptimizerStep",
     "HERDDPGLoss",
     "HERExploration",
     "HERSampler",

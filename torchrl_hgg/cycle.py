@@ -90,7 +90,7 @@ class TrainingCycle:
         buffer (TrajectoryReplayBuffer): the replay buffer; its sampler
             relabels minibatches (and, for ``"rollout"``, the new episodes).
         optimizer_step: the agent's optimisation step, e.g.
-            :class:`~torchrl_hgg.agent.DDPGHERUpdater`: ``update(batch)``,
+            :class:`~torchrl_hgg.optimizer_step.DDPGOptimizerStep`: ``update(batch)``,
             ``update_target()`` and ``update_normalizers(transitions)``.
 
     Keyword Args:
@@ -119,16 +119,17 @@ class TrainingCycle:
     Examples:
         >>> import torch
         >>> from tensordict.nn import TensorDictSequential
-        >>> from torchrl_hgg.agent import DDPGHERUpdater, HERDDPGLoss, HERExploration, make_actor_critic
+        >>> from torchrl_hgg import DDPGOptimizerStep, HERDDPGLoss, HERExploration, make_actor_critic
         >>> from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
         >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
         >>> env = make_point_env(num_envs=4, seed=0)
         >>> actor, critic, obs_norm, goal_norm = make_actor_critic(2, 2, 2, hidden_sizes=(32,))
-        >>> step = DDPGHERUpdater(HERDDPGLoss(actor, critic), obs_normalizer=obs_norm,
-        ...                       goal_normalizer=goal_norm)
+        >>> step = DDPGOptimizerStep(HERDDPGLoss(actor, critic), obs_normalizer=obs_norm,
+        ...                          goal_normalizer=goal_norm)
         >>> buffer = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn()), capacity=100,
         ...                                 batch_size=32)
-        >>> cycle = TrainingCycle(env, TensorDictSequential(actor, HERExploration()), buffer, step,
+        >>> policy = TensorDictSequential(actor, HERExploration(actor))
+        >>> cycle = TrainingCycle(env, policy, buffer, step,
         ...                       episodes=4, horizon=20, updates_per_episode=2, warmup_steps=40,
         ...                       schedule="episode")
         >>> result = cycle.run()

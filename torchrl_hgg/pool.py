@@ -25,6 +25,14 @@ class TrajectoryPool:
     goal is ``achieved_goals[:, 0]``. Every trajectory must have the same
     ``T``.
 
+    Why not a TorchRL storage: the pool is never sampled, it is read whole
+    (oldest first) by every matching, filtered on insertion and padded
+    cyclically; a ``LazyTensorStorage`` with a round-robin writer would give
+    the FIFO write but none of that, and would bring a writer and sampler
+    whose state the pool does not need. Its two fields and ``state_dict``
+    (tensors and ints only, loadable with ``torch.load(weights_only=True)``)
+    are kept here instead.
+
     Empty pool: ``len(pool) == 0``, :meth:`trajectories` and
     :meth:`padded_indices` raise ``RuntimeError``; :class:`HGGGoalProposer`
     checks ``len(pool)`` and then proposes the targets themselves.
@@ -80,6 +88,7 @@ class TrajectoryPool:
         # Position of the next write and number of trajectories ever accepted.
         self._cursor = 0
         self._count = 0
+        self.offered = 0  # trajectories ever offered, accepted or not
 
     def __len__(self) -> int:
         return min(self._count, self.pool_size)
@@ -142,6 +151,7 @@ class TrajectoryPool:
                 f"got {tuple(initial_observation.shape)}."
             )
         moved = self.distance(achieved_goals[:, 0], achieved_goals[:, -1]) > self.threshold
+        self.offered += achieved_goals.shape[0]
         new = TensorDict(
             achieved_goals=achieved_goals[moved],
             initial_observation=initial_observation[moved],
@@ -207,6 +217,7 @@ class TrajectoryPool:
             "storage": None if self._storage is None else self._storage.clone().to_dict(),
             "cursor": self._cursor,
             "count": self._count,
+            "offered": self.offered,
         }
 
     def load_state_dict(self, state_dict: dict) -> None:
@@ -223,3 +234,5 @@ class TrajectoryPool:
         self._storage = storage
         self._cursor = int(state_dict["cursor"])
         self._count = int(state_dict["count"])
+        # States saved before the counter existed come from a pool that was fed.
+        self.offered = int(state_dict.get("offered", self._count))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import torch
@@ -9,6 +10,7 @@ from tensordict import NestedKey, TensorDict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_hgg._validation import check_positive_int
 from torchrl_hgg.distances import euclidean_distance
 from torchrl_hgg.matching import bipartite_matching
 from torchrl_hgg.pool import TrajectoryPool
@@ -73,6 +75,9 @@ class HGGGoalProposer:
         noise_on_empty_pool (bool, optional): add the goal noise to the
             targets while the pool is empty, as the authors' code does.
             Defaults to ``False``.
+        warn_unfed_after (int, optional): warn once when this many
+            proposals in a row were made from a pool that was never offered a
+            trajectory: HGG would silently be HER. Defaults to ``10``.
         generator (torch.Generator, optional): source of the goal noise.
             Defaults to ``None`` (the global generator).
         observation_key (NestedKey, optional): observation entry read by the
@@ -117,6 +122,7 @@ class HGGGoalProposer:
         goal_noise_dims: Sequence[int] | None = None,
         distance=euclidean_distance,
         noise_on_empty_pool: bool = False,
+        warn_unfed_after: int = 10,
         generator: torch.Generator | None = None,
         observation_key: NestedKey = "observation",
         desired_goal_key: NestedKey = "desired_goal",
@@ -155,6 +161,8 @@ class HGGGoalProposer:
         self.goal_noise_dims = goal_noise_dims
         self.distance = distance
         self.noise_on_empty_pool = noise_on_empty_pool
+        self.warn_unfed_after = check_positive_int("warn_unfed_after", warn_unfed_after)
+        self._unfed_proposals = 0
         self.generator = generator
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
@@ -241,6 +249,7 @@ class HGGGoalProposer:
                 f"desired_goal {tuple(desired_goal.shape)}: they must match."
             )
         if len(self.pool) == 0:
+            self._warn_if_unfed()
             self.last_match = None
             if self.noise_on_empty_pool:
                 return self._add_noise(desired_goal)
@@ -275,6 +284,36 @@ class HGGGoalProposer:
             batch_size=[num_targets],
         )
         return self.last_match["exploration_goal"].to(desired_goal)
+
+    def _warn_if_unfed(self) -> None:
+        if self.pool.offered:
+            self._unfed_proposals = 0
+            return
+        self._unfed_proposals += 1
+        if self._unfed_proposals == self.warn_unfed_after:
+            warnings.warn(
+                f"HGGGoalProposer made {self._unfed_proposals} proposals from a pool that was "
+                "never offered a trajectory, so every exploration goal was the target itself "
+                "(plain HER). Feed the pool after each cycle: pool.add(rollout), as "
+                "torchrl_hgg.cycle.TrainingCycle does.",
+                stacklevel=3,
+            )
+
+    def state_dict(self) -> dict:
+        """The pool and the noise generator's state (tensors and ints only).
+
+        The actor and critic are not part of it: they belong to the agent.
+        """
+        return {
+            "pool": self.pool.state_dict(),
+            "generator": None if self.generator is None else self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        self.pool.load_state_dict(state_dict["pool"])
+        # A proposer drawing from the global generator has no stream of its own to restore.
+        if state_dict["generator"] is not None and self.generator is not None:
+            self.generator.set_state(state_dict["generator"])
 
     def _add_noise(self, goal: torch.Tensor) -> torch.Tensor:
         dims = list(range(goal.shape[-1]) if self.goal_noise_dims is None else self.goal_noise_dims)

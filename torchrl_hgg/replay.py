@@ -9,6 +9,7 @@ relabelled goals and rewards in a handful of vectorised tensor operations.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,8 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers import Sampler, Storage
 
-from torchrl_hgg._validation import Choice, check_positive, check_positive_int, check_unit
+from torchrl_hgg._validation import Choice, check_positive_int, check_unit
+from torchrl_hgg.energy import TrajectoryEnergy
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -41,146 +43,6 @@ class Prioritization(Choice):
 
     NONE = "none"
     ENERGY = "energy"
-
-
-class GoalKind(Choice):
-    """What the achieved goal is, for :class:`TrajectoryEnergy`.
-
-    ``"position"``: a Cartesian position (potential + linear kinetic energy);
-    ``"quaternion"``: an orientation ``(w, x, y, z)`` (rotational energy only);
-    ``"pose"``: a position followed by a quaternion (all three terms).
-    """
-
-    POSITION = "position"
-    QUATERNION = "quaternion"
-    POSE = "pose"
-
-
-def _quaternion_to_euler(q: torch.Tensor) -> torch.Tensor:
-    w, x, y, z = q.unbind(-1)
-    roll = torch.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = torch.asin((2 * (w * y - z * x)).clamp(-1.0, 1.0))
-    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return torch.stack([roll, pitch, yaw], -1)
-
-
-class TrajectoryEnergy:
-    """Energy of trajectories of achieved goals, for energy-based prioritisation.
-
-    Reference: Zhao & Tresp, "Energy-Based Hindsight Experience Prioritization",
-    CoRL 2018, with the constants and indexing of the HGG authors' code. With
-    achieved goals ``ag_0 .. ag_T`` of a ``T``-step trajectory,
-    ``v_t = (ag_{t+1} - ag_t) / dt`` and ``z_t`` the height coordinate of ``ag_t``,
-    the energy after step ``t = 0 .. T-1`` is
-
-    ``E_t = gravity * mass * (z_{t+1} - z_0) + 0.5 * mass * ||v_t||^2 (+ 0.5 * ||omega_t||^2)``
-
-    and the trajectory energy is
-    ``clip(E_0, 0, c) + sum_{t=1}^{T-1} clip(E_t - E_{t-1}, 0, c)`` with
-    ``c = clip_energy``: only energy gains count (a falling object, which trades
-    height for speed, gains nothing), each capped so that a simulator glitch
-    cannot dominate.
-    For orientation goals ``omega_t`` is the finite-difference rate of the Euler
-    angles of the quaternion ``(w, x, y, z)``; each angle difference is wrapped to
-    ``[-pi, pi)`` so that crossing the ``+-pi`` seam does not read as a full spin.
-
-    Args:
-        height_index (int, optional): index, within the position part of the goal,
-            of the height coordinate; ``None`` drops the potential term.
-            Defaults to ``2``.
-        goal_kind (GoalKind or str, optional): ``"position"``, ``"quaternion"`` or
-            ``"pose"`` (3 position coordinates then a quaternion).
-            Defaults to ``"position"``.
-        clip_energy (float, optional): cap of each step's energy gain; the authors
-            use ``0.5`` on Fetch and ``2.5`` on Hand tasks. Defaults to ``0.5``.
-        dt (float, optional): time between two steps. Defaults to ``0.04``.
-        gravity (float, optional): gravitational acceleration. Defaults to ``9.81``.
-        mass (float, optional): mass of the object. Defaults to ``1.0``.
-
-    Examples:
-        >>> import torch
-        >>> energy = TrajectoryEnergy()
-        >>> ag = torch.zeros(1, 4, 3)  # one 3-step trajectory: ag_0 .. ag_3
-        >>> ag[0, 2:, 2] = 0.1  # the object is lifted by 10 cm at step 2
-        >>> energy(ag[:, :-1], ag[:, 1:])  # E = [0, 4.106, 0.981]: gain 4.106 capped
-        tensor([0.5000])
-    """
-
-    def __init__(
-        self,
-        *,
-        height_index: int | None = 2,
-        goal_kind: GoalKind | str = GoalKind.POSITION,
-        clip_energy: float = 0.5,
-        dt: float = 0.04,
-        gravity: float = 9.81,
-        mass: float = 1.0,
-    ):
-        self.goal_kind = GoalKind.parse(goal_kind, "goal_kind")
-        if height_index is not None and (
-            isinstance(height_index, bool) or not isinstance(height_index, int) or height_index < 0
-        ):
-            raise ValueError(
-                f"height_index must be None or a non-negative integer, got {height_index!r}."
-            )
-        if self.goal_kind is GoalKind.POSE and height_index is not None and height_index > 2:
-            raise ValueError(
-                f"height_index must index the 3 position coordinates of a pose goal, got {height_index!r}."
-            )
-        self.height_index = None if self.goal_kind is GoalKind.QUATERNION else height_index
-        self.clip_energy = check_positive("clip_energy", clip_energy)
-        self.dt = check_positive("dt", dt)
-        self.gravity = check_positive("gravity", gravity)
-        self.mass = check_positive("mass", mass)
-
-    def __call__(
-        self, achieved_goal: torch.Tensor, next_achieved_goal: torch.Tensor
-    ) -> torch.Tensor:
-        """Energies of trajectories ``[..., T, D]`` (``ag_t`` and ``ag_{t+1}``) -> ``[...]``."""
-        if achieved_goal.shape != next_achieved_goal.shape or achieved_goal.ndim < 2:
-            raise ValueError(
-                "achieved_goal and next_achieved_goal must have the same shape [..., T, D], "
-                f"got {tuple(achieved_goal.shape)} and {tuple(next_achieved_goal.shape)}."
-            )
-        dim = achieved_goal.shape[-1]
-        needed = {GoalKind.POSITION: 1, GoalKind.QUATERNION: 4, GoalKind.POSE: 7}[self.goal_kind]
-        if dim < needed or (self.height_index is not None and self.height_index >= dim):
-            raise ValueError(
-                f"achieved goals of dimension {dim} do not fit goal_kind={self.goal_kind.value!r}"
-                f" with height_index={self.height_index!r}."
-            )
-        ag = achieved_goal.double()
-        next_ag = next_achieved_goal.double()
-        if self.goal_kind is GoalKind.QUATERNION:
-            position, next_position = None, None
-            quat, next_quat = ag, next_ag
-        elif self.goal_kind is GoalKind.POSE:
-            position, next_position = ag[..., :3], next_ag[..., :3]
-            quat, next_quat = ag[..., 3:7], next_ag[..., 3:7]
-        else:
-            position, next_position = ag, next_ag
-            quat = next_quat = None
-        energy = torch.zeros(ag.shape[:-1], dtype=ag.dtype, device=ag.device)
-        if position is not None:
-            velocity = (next_position - position) / self.dt
-            energy = energy + 0.5 * self.mass * velocity.square().sum(-1)
-            if self.height_index is not None:
-                start = position[..., :1, self.height_index]
-                height = next_position[..., self.height_index]
-                energy = energy + self.gravity * self.mass * (height - start)
-        if quat is not None:
-            turn = _quaternion_to_euler(next_quat) - _quaternion_to_euler(quat)
-            turn = torch.remainder(turn + torch.pi, 2 * torch.pi) - torch.pi
-            energy = energy + 0.5 * (turn / self.dt).square().sum(-1)
-        gains = energy.diff(dim=-1, prepend=torch.zeros_like(energy[..., :1]))
-        gains = gains.clamp(0.0, self.clip_energy)
-        return gains.sum(-1).to(achieved_goal.dtype)
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(height_index={self.height_index}, goal_kind={self.goal_kind.value!r},"
-            f" clip_energy={self.clip_energy}, dt={self.dt}, gravity={self.gravity}, mass={self.mass})"
-        )
 
 
 class HERSampler(Sampler):
@@ -518,7 +380,58 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
             tensordicts = tensordicts[-self.capacity :]
         return super().extend(tensordicts, **kwargs)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The buffer's state with only the filled rows of its preallocated storage.
+
+        Plain tensors, containers and numbers: ``torch.load(weights_only=True)``
+        reads it back. A 2-episode run no longer saves ``capacity`` episodes.
+        """
+        state = super().state_dict()
+        storage = state["_storage"]
+        if storage["initialized"]:
+            filled = storage["_len"]
+            storage["_storage"] = _resize_rows(
+                storage["_storage"], filled, lambda value: value[:filled].clone()
+            )
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        storage = dict(state_dict["_storage"])
+        if storage["initialized"]:
+            rows = storage["_storage"]
+            missing = self.capacity - next(iter(rows.values())).shape[0]
+            if missing < 0:
+                raise ValueError(
+                    f"the state holds {missing + self.capacity} episodes, more than this "
+                    f"buffer's capacity={self.capacity}."
+                )
+            # Back to the preallocated layout, so that later writes land where they would have.
+            storage["_storage"] = _resize_rows(
+                rows,
+                self.capacity,
+                lambda value: torch.cat([value, value.new_zeros((missing, *value.shape[1:]))]),
+            )
+        super().load_state_dict({**state_dict, "_storage": storage})
+
     def add(self, data: TensorDictBase) -> int:
         if not isinstance(data, TensorDictBase) or data.batch_dims != 1:
             raise ValueError("add expects one episode: a tensordict of batch size [T].")
         return int(self.extend(data)[0])
+
+
+def _resize_rows(state: dict, rows: int, resize) -> dict:
+    """A tensordict state dict with ``resize`` applied to every entry and ``rows`` rows.
+
+    The batch sizes live in the state dict's ``_metadata`` (one per nested
+    tensordict); they follow the new number of rows.
+    """
+    out = copy.copy(state)
+    for key, value in state.items():
+        out[key] = resize(value)
+    metadata = getattr(state, "_metadata", None)
+    if metadata is not None:
+        out._metadata = type(metadata)(
+            (key, {**meta, "batch_size": torch.Size([rows, *meta["batch_size"][1:]])})
+            for key, meta in metadata.items()
+        )
+    return out

@@ -34,9 +34,9 @@ class HGGTransform(Transform):
     without the transform, except that ``target_goal_key`` holds a copy of the
     env's goal, so specs and downstream code do not change.
 
-    Its ``state_dict`` holds ``enabled`` and, where the proposer has them, its
-    pool and the state of its noise generator; not the actor and critic, which
-    belong to the agent.
+    Its ``state_dict`` holds ``enabled`` and the proposer's own ``state_dict``
+    where it has one (:class:`~torchrl_hgg.proposer.HGGGoalProposer`: its pool
+    and noise generator; not the actor and critic, which belong to the agent).
 
     Args:
         proposer (HGGGoalProposer): proposes the exploration goals.
@@ -156,19 +156,15 @@ class HGGTransform(Transform):
         return observation_spec
 
     def get_extra_state(self) -> dict:
-        pool = getattr(self.proposer, "pool", None)
-        generator = getattr(self.proposer, "generator", None)
+        has_state = callable(getattr(self.proposer, "state_dict", None))
         return {
             "enabled": self.enabled,
-            "pool": None if pool is None else pool.state_dict(),
-            "generator": None if generator is None else generator.get_state(),
+            "proposer": self.proposer.state_dict() if has_state else None,
         }
 
     def set_extra_state(self, state: dict) -> None:
         self.enabled = state["enabled"]
-        if state["pool"] is not None:
-            self.proposer.pool.load_state_dict(state["pool"])
-        # A proposer drawing from the global generator has no stream to restore.
-        generator = getattr(self.proposer, "generator", None)
-        if state["generator"] is not None and generator is not None:
-            generator.set_state(state["generator"])
+        if "pool" in state:  # saved before the proposer owned its state
+            state = {"proposer": {"pool": state["pool"], "generator": state["generator"]}}
+        if state["proposer"] is not None:
+            self.proposer.load_state_dict(state["proposer"])

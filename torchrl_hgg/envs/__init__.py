@@ -1,13 +1,27 @@
 """The paper's task distributions as gymnasium and TorchRL environments."""
 
 from torchrl_hgg.envs.make import make_goal_env, make_reward_fn
-from torchrl_hgg.envs.tasks import DISTRIBUTIONS, TASKS, env_id, make_env, register_tasks
+from torchrl_hgg.envs.tasks import (
+    DISTRIBUTIONS,
+    TASK_SPECS,
+    TASKS,
+    GoalKind,
+    TaskSpec,
+    env_id,
+    make_env,
+    register_tasks,
+    task_spec,
+)
 
 register_tasks()
 
 __all__ = [
     "DISTRIBUTIONS",
     "TASKS",
+    "TASK_SPECS",
+    "GoalKind",
+    "TaskSpec",
+    "task_spec",
     "env_id",
     "make_env",
     "make_goal_env",

@@ -27,11 +27,13 @@ Distributions:
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from torchrl_hgg._validation import Choice
 from torchrl_hgg.envs.fetch import Wall
 from torchrl_hgg.envs.make import check_choice, make_goal_env
 from torchrl_hgg.envs.regions import Segment
@@ -48,20 +50,6 @@ TASKS = (
 )
 DISTRIBUTIONS = ("interval", "standard", "obstacle", "curriculum")
 
-# What each task's goal vector is: a Cartesian position on which HGG adds
-# exploration noise in x, y (appendix C.2), an orientation quaternion (no noise:
-# the goal space is not R^d), or five stacked fingertip positions.
-GOAL_KINDS = {
-    "FetchPush": "position",
-    "FetchPickAndPlace": "position",
-    "FetchSlide": "position",
-    "FetchReach": "position",
-    "HandManipulateBlockRotate": "quaternion",
-    "HandManipulateEggRotate": "quaternion",
-    "HandManipulatePenRotate": "quaternion",
-    "HandReach": "fingertips",
-}
-
 _FETCH = "torchrl_hgg.envs.fetch:"
 _HAND = "torchrl_hgg.envs.hand:"
 _ROTATE_INTERVAL = {
@@ -73,7 +61,7 @@ _CORNER = Segment((-0.15, -0.15, 0.0), (-0.15, -0.15, 0.0))
 _ROTATE_IGNORE_POSITION = {"target_position": "ignore"}
 
 # (task, distribution) -> (entry point, constructor kwargs, episode length)
-SPECS: Mapping[tuple[str, str], tuple[str, dict[str, Any], int]] = {
+_ENTRIES: dict[tuple[str, str], tuple[str, dict[str, Any], int]] = {
     ("FetchPush", "interval"): (
         _FETCH + "FetchPushTaskEnv",
         {
@@ -160,6 +148,94 @@ SPECS: Mapping[tuple[str, str], tuple[str, dict[str, Any], int]] = {
 }
 
 
+class GoalKind(Choice):
+    """What a task's goal vector is.
+
+    ``"position"``: a Cartesian position (Fetch); ``"quaternion"``: an
+    orientation ``(w, x, y, z)`` (Hand rotate tasks, whose goals keep the
+    rotation only); ``"fingertips"``: five stacked fingertip positions (HandReach).
+    """
+
+    POSITION = "position"
+    QUATERNION = "quaternion"
+    FINGERTIPS = "fingertips"
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Everything the package needs to know about one (task, distribution) pair.
+
+    Args:
+        task (str): one of :data:`TASKS`.
+        distribution (str): one of :data:`DISTRIBUTIONS`.
+        entry_point (str): the env class, ``"module:Class"``.
+        kwargs (dict): its constructor arguments (regions, wall, rotation rule).
+        horizon (int): steps per episode (the gymnasium ``max_episode_steps``).
+        goal_kind (GoalKind): what the goal vector is.
+        goal_noise_dims (tuple of int): goal coordinates that get HGG's
+            exploration noise: x and y of position goals (appendix C.2), none
+            for orientations (their space is not R^d) and fingertips.
+        energy_clip (float or None): cap of each step's energy gain for EBP,
+            0.5 on Fetch and 2.5 on Hand rotate tasks (the authors' code);
+            ``None`` where EBP is not defined (HandReach).
+        height_index (int or None): goal coordinate of the height, for EBP's
+            potential term (``None``: no potential energy).
+        diameter_resets (int): resets of the target distribution from which
+            d_max, the goal-space diameter in HGG's ``L*``, is estimated (the
+            largest distance among their initial achieved and desired goals).
+
+    Examples:
+        >>> spec = task_spec("FetchPush", "interval")
+        >>> spec.horizon, spec.goal_kind.value, spec.goal_noise_dims, spec.energy_clip
+        (50, 'position', (0, 1), 0.5)
+        >>> task_spec("HandManipulateEggRotate").energy_clip
+        2.5
+    """
+
+    task: str
+    distribution: str
+    entry_point: str
+    kwargs: Mapping[str, Any]
+    horizon: int
+    goal_kind: GoalKind
+    goal_noise_dims: tuple[int, ...]
+    energy_clip: float | None
+    height_index: int | None
+    diameter_resets: int = 5
+
+    @property
+    def env_id(self) -> str:
+        """The gymnasium id, ``torchrl_hgg/<task>-<distribution>-v0``."""
+        return f"torchrl_hgg/{self.task}-{self.distribution}-v0"
+
+
+def _goal_kind(task: str) -> GoalKind:
+    if task.startswith("Fetch"):
+        return GoalKind.POSITION
+    return GoalKind.FINGERTIPS if task == "HandReach" else GoalKind.QUATERNION
+
+
+def _spec(task: str, distribution: str, entry: tuple[str, dict[str, Any], int]) -> TaskSpec:
+    entry_point, kwargs, horizon = entry
+    kind = _goal_kind(task)
+    return TaskSpec(
+        task=task,
+        distribution=distribution,
+        entry_point=entry_point,
+        kwargs=kwargs,
+        horizon=horizon,
+        goal_kind=kind,
+        goal_noise_dims=(0, 1) if kind is GoalKind.POSITION else (),
+        energy_clip={GoalKind.POSITION: 0.5, GoalKind.QUATERNION: 2.5}.get(kind),
+        height_index=2 if kind is GoalKind.POSITION else None,
+    )
+
+
+TASK_SPECS: Mapping[tuple[str, str], TaskSpec] = {
+    pair: _spec(*pair, entry) for pair, entry in _ENTRIES.items()
+}
+
+
 def env_id(task: str, distribution: str = "interval") -> str:
     """The gymnasium id of a task distribution, after checking the pair exists.
 
@@ -171,23 +247,37 @@ def env_id(task: str, distribution: str = "interval") -> str:
         ...
         ValueError: Distribution 'obstacle' is not defined for task 'FetchSlide'; it exists for: FetchPush.
     """
+    return task_spec(task, distribution).env_id
+
+
+def task_spec(task: str, distribution: str = "interval") -> TaskSpec:
+    """The :class:`TaskSpec` of a task distribution, after checking the pair exists.
+
+    Examples:
+        >>> task_spec("HandReach").goal_kind
+        <GoalKind.FINGERTIPS: 'fingertips'>
+    """
     check_choice("task", task, TASKS)
     check_choice("distribution", distribution, DISTRIBUTIONS)
-    if (task, distribution) not in SPECS:
-        tasks = [t for t, d in SPECS if d == distribution]
+    if (task, distribution) not in TASK_SPECS:
+        tasks = [t for t, d in TASK_SPECS if d == distribution]
         raise ValueError(
             f"Distribution {distribution!r} is not defined for task {task!r}; "
             f"it exists for: {', '.join(tasks)}."
         )
-    return f"torchrl_hgg/{task}-{distribution}-v0"
+    return TASK_SPECS[task, distribution]
 
 
 def register_tasks() -> None:
     """Register every (task, distribution) pair with gymnasium (idempotent)."""
-    for (task, distribution), (entry_point, kwargs, steps) in SPECS.items():
-        name = f"torchrl_hgg/{task}-{distribution}-v0"
-        if name not in gym.registry:
-            gym.register(name, entry_point=entry_point, kwargs=kwargs, max_episode_steps=steps)
+    for spec in TASK_SPECS.values():
+        if spec.env_id not in gym.registry:
+            gym.register(
+                spec.env_id,
+                entry_point=spec.entry_point,
+                kwargs=dict(spec.kwargs),
+                max_episode_steps=spec.horizon,
+            )
 
 
 def make_env(

@@ -1,0 +1,152 @@
+"""A training run's state in one file, assembled from components that save and load themselves."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import random
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+FORMAT = 2
+
+
+class RandomState:
+    """The global random streams of torch, numpy and Python as one checkpoint component.
+
+    Its ``state_dict`` holds tensors, ints and tuples only (numpy's key array
+    as a tensor), so it loads with ``torch.load(weights_only=True)``.
+
+    Examples:
+        >>> state = RandomState().state_dict()
+        >>> first = torch.rand(2)
+        >>> RandomState().load_state_dict(state)
+        >>> torch.equal(torch.rand(2), first)
+        True
+    """
+
+    def state_dict(self) -> dict:
+        kind, keys, position, has_gauss, cached = np.random.get_state()
+        return {
+            "torch": torch.get_rng_state(),
+            "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), position, has_gauss, cached),
+            "python": random.getstate(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        torch.set_rng_state(state["torch"])
+        kind, keys, position, has_gauss, cached = state["numpy"]
+        keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
+        np.random.set_state((kind, keys.astype(np.uint32), position, has_gauss, cached))
+        random.setstate(state["python"])
+
+
+class StateOf:
+    """A checkpoint component made of a getter and a setter, for state kept outside any module.
+
+    Examples:
+        >>> box = {"count": 3}
+        >>> component = StateOf(lambda: dict(box), box.update)
+        >>> saved = component.state_dict()
+        >>> box["count"] = 7
+        >>> component.load_state_dict(saved)
+        >>> box["count"]
+        3
+    """
+
+    def __init__(self, get: Callable[[], Any], set: Callable[[Any], None]):
+        self._get, self._set = get, set
+
+    def state_dict(self) -> Any:
+        return self._get()
+
+    def load_state_dict(self, state: Any) -> None:
+        self._set(state)
+
+
+class Checkpoint:
+    """Saves and restores the named components of a run in one file.
+
+    Each component has ``state_dict()`` and ``load_state_dict(state)`` (a
+    network, an optimisation step, a replay buffer, a goal proposer,
+    :class:`RandomState`, or :class:`StateOf` for anything else). The file is a
+    dict ``{"format", "components", "counters"}`` of tensors, containers and
+    numbers, written to a temporary file and renamed (a run killed while
+    saving keeps its previous checkpoint), and read back with
+    ``torch.load(weights_only=True)``.
+
+    Args:
+        path (str or Path): the checkpoint file.
+        **components: the run's components by name.
+
+    Examples:
+        >>> import tempfile
+        >>> net = torch.nn.Linear(2, 1)
+        >>> path = Path(tempfile.mkdtemp()) / "checkpoint.pt"
+        >>> Checkpoint(path, net=net, random=RandomState()).save(cycle=4)
+        >>> fresh = torch.nn.Linear(2, 1)
+        >>> Checkpoint(path, net=fresh, random=RandomState()).load()
+        {'cycle': 4}
+        >>> torch.equal(fresh.weight, net.weight)
+        True
+    """
+
+    def __init__(self, path: str | Path, **components):
+        for name, component in components.items():
+            for method in ("state_dict", "load_state_dict"):
+                if not callable(getattr(component, method, None)):
+                    raise ValueError(
+                        f"component {name!r} ({type(component).__name__}) has no {method}()."
+                    )
+        self.path = Path(path)
+        self.components = components
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    def save(self, **counters) -> None:
+        """Writes every component's state and the given counters (numbers, e.g. the cycle)."""
+        state = {
+            "format": FORMAT,
+            "components": {name: c.state_dict() for name, c in self.components.items()},
+            "counters": counters,
+        }
+        tmp = self.path.with_suffix(".tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, self.path)
+
+    def load(self, upgrade: Callable[[dict], dict] | None = None) -> dict:
+        """Restores every component and returns the counters.
+
+        Args:
+            upgrade (callable, optional): turns a checkpoint of an earlier
+                format (a dict without ``"format"``, read with
+                ``weights_only=False``: it may hold numpy arrays) into this
+                format. Without it such a checkpoint raises a ``ValueError``
+                that says so.
+        """
+        try:
+            state = torch.load(self.path, weights_only=True)
+        except pickle.UnpicklingError:
+            if upgrade is None:
+                raise ValueError(
+                    f"{self.path} is not a checkpoint of format {FORMAT}; it was written by an "
+                    "earlier version of torchrl-hgg."
+                ) from None
+            state = torch.load(self.path, weights_only=False)
+        if isinstance(state, dict) and "format" not in state and upgrade is not None:
+            state = upgrade(state)
+        if not isinstance(state, dict) or state.get("format") != FORMAT:
+            found = state.get("format") if isinstance(state, dict) else type(state).__name__
+            raise ValueError(f"{self.path} has checkpoint format {found!r}; expected {FORMAT}.")
+        saved = state["components"]
+        missing = sorted(set(self.components) - set(saved))
+        if missing:
+            raise ValueError(f"{self.path} has no state for {', '.join(missing)}.")
+        for name, component in self.components.items():
+            component.load_state_dict(saved[name])
+        return dict(state["counters"])
