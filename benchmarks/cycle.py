@@ -1,69 +1,78 @@
-"""One training cycle of the recipe, phase by phase, HGG+EBP and HER, with both update implementations.
+"""One training cycle of the recipe, phase by phase: both schedules, HGG+EBP and HER, both update paths.
 
-Builds envs, agent, buffer and (HGG) pool, proposer and transform with the
-recipe's own factories (``recipes/factories.py``) on FetchPush-interval, K = 50
-episodes per cycle, 100 evaluation episodes, and runs ``--cycles`` cycles of
-the recipe's loop (``recipes/hgg.py``) with a timer around each phase:
+Builds envs, agent, buffer and (HGG) goal proposal with the recipe's own
+factories on FetchPush-interval, K = 50 episodes per cycle, 100 evaluation
+episodes, and runs ``--cycles`` cycles of the library's
+:class:`~torchrl_hgg.cycle.TrainingCycle` (the cycle the recipe runs), timed
+from the inside by its phase timers:
 
-- ``rollout``: the K exploration episodes (for HGG without the proposer),
-- ``proposer``: HGG's goal proposal, which runs inside the rollout's reset,
-- ``store``: buffer extend and normaliser update,
-- ``sample``: the 1,000 HER minibatches of the cycle,
-- ``updates``: the 1,000 DDPG updates and 50 target updates of the recipe's
-  optimisation step (the fused implementation),
-- ``updates_loss_module``: the same for a second agent with the same initial
-  parameters and the loss-module implementation, fed the same minibatches
-  (the two alternate which goes first); it is not part of ``total``,
-- ``pool``: the HGG pool update,
-- ``evaluation``: the 100 deterministic test episodes.
+- ``rollout``: the K exploration episodes without the proposer,
+- ``proposer``: HGG's goal proposal, which runs inside the envs' reset,
+- ``store``: buffer extend; ``normalizers``: the normaliser batches,
+- ``sample``: the 1,000 HER minibatches; ``updates``: the 1,000 DDPG updates
+  and 50 target updates,
+- ``pool``: the HGG pool update; ``evaluation``: the 100 test episodes,
+  run after the cycle as the recipe does in place.
 
-No warm-up (updates from the first cycle). The HGG pool is first filled to its
-1,000 trajectories (random-action episodes, their achieved goals drifted so
-that all pass the movement threshold): the proposer then costs what it costs
+Configurations: ``schedule=cycle`` (the K episodes rolled out together, then
+the updates) and ``schedule=episode`` (the authors': one reset of all K, then
+each episode followed by its updates), each for HGG+EBP and HER, and
+HGG+EBP with the ``loss_module`` update path (the fused one is the default).
+The configurations run in turn for each cycle index, so that a load that
+changes during the run affects all of them alike.
+
+No warm-up (updates from the first cycle). The HGG pool is first filled to
+its 1,000 trajectories (random-action episodes whose achieved goals are
+drifted past the movement threshold): the proposer then costs what it costs
 in every cycle after the first ~20 of a run. Each configuration gets a fresh
-agent with the same seed. Figures are medians over the cycles;
-``total_with_loss_module`` is the cycle with the loss-module updates instead.
+agent with the same seed. Figures are medians over the cycles.
 
 Prints the figures and merges them under "cycle" into benchmarks/results.json.
 
-Run: .venv/bin/python benchmarks/cycle.py [--cycles 2]
+Run: .venv/bin/python benchmarks/cycle.py [--cycles 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 
 import torch
-from tensordict.nn import TensorDictSequential
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from results_file import merge_results
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-
-from evaluation import evaluate  # noqa: E402
-from factories import (  # noqa: E402
-    episode_length,
+from recipes.evaluation import evaluate
+from recipes.factories import (
     make_agent,
     make_buffer,
     make_envs,
     make_goal_proposal,
+    make_training_cycle,
     seed_everything,
 )
-from hgg import Config  # noqa: E402
-from results_file import merge_results  # noqa: E402
-
-from torchrl_hgg.optimizer_step import DDPGOptimizerStep  # noqa: E402
+from recipes.hgg import Config
 
 CONFIGS = {
-    "hgg+ebp": dict(method="hgg", prioritization="energy"),
-    "her": dict(method="her", prioritization="none"),
+    "hgg+ebp cycle": dict(method="hgg", prioritization="energy", schedule="cycle"),
+    "hgg+ebp episode": dict(method="hgg", prioritization="energy", schedule="episode"),
+    "her cycle": dict(method="her", prioritization="none", schedule="cycle"),
+    "her episode": dict(method="her", prioritization="none", schedule="episode"),
+    "hgg+ebp cycle loss_module": dict(
+        method="hgg", prioritization="energy", schedule="cycle", update_implementation="loss_module"
+    ),
 }
-PHASES = ("rollout", "proposer", "store", "sample", "updates", "pool", "evaluation", "total")
-EXTRA = ("updates_loss_module", "total_with_loss_module")
+PHASES = (
+    "rollout",
+    "proposer",
+    "store",
+    "normalizers",
+    "sample",
+    "updates",
+    "pool",
+    "evaluation",
+    "total",
+)
 
 
 def fill_pool(pool, train_env, horizon: int) -> None:
@@ -74,135 +83,101 @@ def fill_pool(pool, train_env, horizon: int) -> None:
         pool.extend(achieved + drift, initial_observation=rollout["observation"][:, 0])
 
 
-def run(options: dict, cycles: int) -> dict[str, float]:
-    cfg = Config(task="FetchPush", distribution="interval", seed=0, warmup_steps=0, **options)
-    torch.set_num_threads(1)
-    train_env, eval_env = make_envs(cfg)
-    horizon = episode_length(cfg)
-    seed_everything(cfg.seed)
-    nets, loss_module, updater, exploration = make_agent(cfg, train_env)
-    seed_everything(cfg.seed)
-    twin, twin_loss, *_ = make_agent(cfg, train_env)
-    twin_updater = DDPGOptimizerStep(
-        twin_loss,
-        obs_normalizer=twin.obs_normalizer,
-        goal_normalizer=twin.goal_normalizer,
-        actor_lr=cfg.actor_lr,
-        critic_lr=cfg.critic_lr,
-        polyak=cfg.polyak,
-        implementation="loss_module",
-    )
-    buffer, sampler = make_buffer(cfg)
-    pool = proposer = None
-    if cfg.method == "hgg":
-        pool, proposer, _ = make_goal_proposal(cfg, nets, train_env, eval_env)
-        with torch.no_grad():
-            fill_pool(pool, train_env, horizon)
-    behaviour = TensorDictSequential(nets.actor, exploration)
-    times = defaultdict(list)
-    proposer_time = [0.0]
-    if proposer is not None:
-        propose = proposer.propose
+class Setup:
+    """One configuration's envs, agent and cycle, with the proposer timed."""
 
-        def timed_propose(*args, **kwargs):
-            start = time.perf_counter()
-            out = propose(*args, **kwargs)
-            proposer_time[0] += time.perf_counter() - start
-            return out
+    def __init__(self, options: dict):
+        cfg = Config(task="FetchPush", distribution="interval", seed=0, warmup_steps=0, **options)
+        cfg.rollout_batch = cfg.episodes
+        seed_everything(cfg.seed)
+        self.train_env, self.eval_env = make_envs(cfg)
+        nets, _, optimizer_step, exploration = make_agent(cfg, self.train_env)
+        buffer, _ = make_buffer(cfg)
+        self.proposer_time = 0.0
+        pool = None
+        if cfg.method == "hgg":
+            proposer = make_goal_proposal(cfg, nets, self.train_env, self.eval_env).proposer
+            pool = proposer.pool
+            with torch.no_grad():
+                fill_pool(pool, self.train_env, 50)
+            propose = proposer.propose
 
-        proposer.propose = timed_propose
-
-    for _ in range(cycles):
-        proposer_time[0] = 0.0
-        cycle_start = start = time.perf_counter()
-        with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
-            rollout = train_env.rollout(horizon, behaviour, break_when_any_done=False)
-        times["rollout"].append(time.perf_counter() - start - proposer_time[0])
-        times["proposer"].append(proposer_time[0])
-
-        start = time.perf_counter()
-        buffer.extend(rollout)
-        transitions = sampler.relabel(rollout)
-        updater.update_normalizers(transitions)
-        times["store"].append(time.perf_counter() - start)
-        twin_updater.update_normalizers(transitions)
-
-        sample_s, update_s = 0.0, {"fused": 0.0, "loss_module": 0.0}
-        updaters = {"fused": updater, "loss_module": twin_updater}
-        for _ in range(cfg.episodes):
-            for step in range(cfg.updates_per_episode):
+            def timed_propose(*args, **kwargs):
                 start = time.perf_counter()
-                batch = buffer.sample()
-                sample_s += time.perf_counter() - start
-                order = list(updaters) if step % 2 else list(updaters)[::-1]
-                for name in order:
-                    start = time.perf_counter()
-                    updaters[name].update(batch)
-                    update_s[name] += time.perf_counter() - start
-            for name, each in updaters.items():
-                start = time.perf_counter()
-                each.update_target()
-                update_s[name] += time.perf_counter() - start
-        twin_s = update_s["loss_module"]
-        times["sample"].append(sample_s)
-        times["updates"].append(update_s["fused"])
-        times["updates_loss_module"].append(twin_s)
+                goals = propose(*args, **kwargs)
+                self.proposer_time += time.perf_counter() - start
+                return goals
 
-        start = time.perf_counter()
-        if pool is not None:
-            pool.add(rollout)
-        times["pool"].append(time.perf_counter() - start)
+            proposer.propose = timed_propose
+        self.actor = nets.actor
+        self.cycle = make_training_cycle(
+            cfg, self.train_env, nets, exploration, buffer, optimizer_step, pool
+        )
 
+    def run(self) -> dict[str, float]:
+        self.proposer_time = 0.0
         start = time.perf_counter()
-        evaluate(eval_env, nets.actor, horizon)
-        times["evaluation"].append(time.perf_counter() - start)
-        times["total"].append(time.perf_counter() - cycle_start - twin_s)
-        times["total_with_loss_module"].append(times["total"][-1] - update_s["fused"] + twin_s)
-    train_env.close()
-    eval_env.close()
-    return {phase: statistics.median(values) for phase, values in times.items()}
+        self.cycle.run()
+        times = defaultdict(float, self.cycle.timings)
+        times["rollout"] -= self.proposer_time
+        times["proposer"] = self.proposer_time
+        evaluation_start = time.perf_counter()
+        evaluate(self.eval_env, self.actor, self.cycle.horizon)
+        times["evaluation"] = time.perf_counter() - evaluation_start
+        times["total"] = time.perf_counter() - start
+        return {phase: times[phase] for phase in PHASES}
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--cycles", type=int, default=2)
+    parser.add_argument("--cycles", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    figures = {name: run(dict(options), args.cycles) for name, options in CONFIGS.items()}
+    setups = {name: Setup(options) for name, options in CONFIGS.items()}
+    times = {name: defaultdict(list) for name in CONFIGS}
+    for _ in range(args.cycles):
+        for name, setup in setups.items():
+            for phase, seconds in setup.run().items():
+                times[name][phase].append(seconds)
+    figures = {
+        name: {phase: statistics.median(values) for phase, values in phases.items()}
+        for name, phases in times.items()
+    }
     print(f"One cycle (K=50, 1000 updates, 100 test episodes), median of {args.cycles} cycles, s:")
-    print(f"  {'phase':24s}" + "".join(f"{name:>12s}" for name in figures))
-    for phase in (*PHASES, *EXTRA):
-        print(f"  {phase:24s}" + "".join(f"{f[phase]:12.3f}" for f in figures.values()))
+    print(f"  {'phase':12s}" + "".join(f"{name:>28s}" for name in figures))
+    for phase in PHASES:
+        print(f"  {phase:12s}" + "".join(f"{f[phase]:28.3f}" for f in figures.values()))
     ratios = {
-        name: {
-            "updates_loss_module_over_fused": f["updates_loss_module"] / f["updates"],
-            "cycle_loss_module_over_fused": f["total_with_loss_module"] / f["total"],
+        "hgg+ebp episode / cycle": figures["hgg+ebp episode"]["total"]
+        / figures["hgg+ebp cycle"]["total"],
+        "her episode / cycle": figures["her episode"]["total"] / figures["her cycle"]["total"],
+        "rollout hgg+ebp episode / cycle": figures["hgg+ebp episode"]["rollout"]
+        / figures["hgg+ebp cycle"]["rollout"],
+        "updates loss_module / fused": figures["hgg+ebp cycle loss_module"]["updates"]
+        / figures["hgg+ebp cycle"]["updates"],
+        "cycle loss_module / fused": figures["hgg+ebp cycle loss_module"]["total"]
+        / figures["hgg+ebp cycle"]["total"],
+    }
+    for name, ratio in ratios.items():
+        print(f"  {name}: {ratio:.2f}x")
+    merge_results(
+        {
+            "cycle": {
+                "task": "FetchPush-interval",
+                "episodes_per_cycle": 50,
+                "eval_episodes": 100,
+                "updates_per_cycle": 1000,
+                "cycles": args.cycles,
+                "pool_prefilled": 1000,
+                "threads": 1,
+                "seconds": {
+                    name: {phase: round(value, 3) for phase, value in f.items()}
+                    for name, f in figures.items()
+                },
+                "ratios": {name: round(ratio, 3) for name, ratio in ratios.items()},
+            }
         }
-        for name, f in figures.items()
-    }
-    for name, r in ratios.items():
-        print(
-            f"  {name}: updates loss_module / fused {r['updates_loss_module_over_fused']:.2f}x,"
-            f" cycle {r['cycle_loss_module_over_fused']:.2f}x"
-        )
-    data = {}
-    data["cycle"] = {
-        "task": "FetchPush-interval",
-        "episodes_per_cycle": 50,
-        "eval_episodes": 100,
-        "updates_per_cycle": 1000,
-        "cycles": args.cycles,
-        "pool_prefilled": 1000,
-        "threads": 1,
-        "seconds": {
-            name: {phase: round(value, 3) for phase, value in f.items()}
-            for name, f in figures.items()
-        },
-        "ratios": {
-            name: {key: round(value, 3) for key, value in r.items()} for name, r in ratios.items()
-        },
-    }
-    merge_results(data)
+    )
 
 
 if __name__ == "__main__":

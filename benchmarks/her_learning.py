@@ -17,15 +17,14 @@ import argparse
 import csv
 import json
 import os
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "recipes"))
+from hydra import compose, initialize_config_dir
+from results_file import load_results, merge_results
 
-import hgg  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from results_file import load_results, merge_results  # noqa: E402
+from recipes import hgg
+
+ROOT = Path(__file__).resolve().parents[1]
 
 DEFAULT_CYCLES = {"FetchReach": 6, "FetchPush": 30}
 

@@ -15,13 +15,10 @@ Run: .venv/bin/python benchmarks/normalizer_clipping.py RUN_DIR [RUN_DIR ...]
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from results_file import load_results, merge_results  # noqa: E402
+from results_file import load_results, merge_results
 
 # Observation layout of the Fetch tasks (gymnasium-robotics).
 FETCH_OBSERVATION = (

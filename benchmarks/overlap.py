@@ -28,28 +28,24 @@ from __future__ import annotations
 import argparse
 import csv
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
+from her_sampler import fetch_sized_episodes
 from hydra import compose, initialize_config_dir
+from results_file import merge_results
+
+from recipes import hgg
+from recipes.evaluation import Evaluator
+from torchrl_hgg import make_env, make_reward_fn
+from torchrl_hgg.loss import HERDDPGLoss
+from torchrl_hgg.networks import make_actor_critic
+from torchrl_hgg.optimizer_step import DDPGOptimizerStep
+from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import hgg  # noqa: E402
-from evaluation import Evaluator  # noqa: E402
-from her_sampler import fetch_sized_episodes  # noqa: E402
-from results_file import merge_results  # noqa: E402
-
-from torchrl_hgg import make_env, make_reward_fn  # noqa: E402
-from torchrl_hgg.loss import HERDDPGLoss  # noqa: E402
-from torchrl_hgg.networks import make_actor_critic  # noqa: E402
-from torchrl_hgg.optimizer_step import DDPGOptimizerStep  # noqa: E402
-from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer  # noqa: E402
 
 OBS, GOAL, ACTION, HORIZON, EVAL_EPISODES = 25, 3, 4, 50, 100
 UPDATES, UPDATES_PER_TARGET = 1000, 20

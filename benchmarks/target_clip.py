@@ -19,22 +19,18 @@ Run: .venv/bin/python benchmarks/target_clip.py RUN_DIR [RUN_DIR ...]
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import torch
 import yaml
 from omegaconf import OmegaConf
+from results_file import load_results, merge_results
+
+from recipes import hgg
+from recipes.factories import make_agent, make_buffer
+from torchrl_hgg import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import hgg  # noqa: E402
-from factories import make_agent, make_buffer  # noqa: E402
-from results_file import load_results, merge_results  # noqa: E402
-
-from torchrl_hgg import make_env  # noqa: E402
 
 BATCHES = 40
 

@@ -14,10 +14,10 @@ import multiprocessing
 import traceback
 
 import torch
-from factories import env_dims, env_rng_states, set_env_rng_states
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from recipes.factories import env_dims, env_rng_states, eval_seed, set_env_rng_states
 from torchrl_hgg import make_env
 from torchrl_hgg.networks import make_actor_critic
 
@@ -34,6 +34,24 @@ def evaluate(eval_env: EnvBase, actor, horizon: int) -> tuple[float, float]:
     success = final["is_success"].float().mean().item()
     distance = (final["achieved_goal"] - final["desired_goal"]).norm(dim=-1).mean().item()
     return success, distance
+
+
+def make_evaluator(cfg, eval_env: EnvBase, actor, *, horizon: int) -> Evaluator:
+    """The recipe's evaluator: ``eval_episodes`` test episodes, here or in a worker."""
+    return Evaluator(
+        eval_env,
+        actor,
+        horizon,
+        env_spec=dict(
+            task=cfg.task,
+            distribution=cfg.distribution,
+            num_envs=cfg.eval_episodes,
+            seed=eval_seed(cfg),
+            hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
+        ),
+        background=cfg.background_eval,
+        threads=cfg.threads,
+    )
 
 
 class Evaluator:

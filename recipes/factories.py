@@ -1,13 +1,17 @@
-"""Factories for the HGG / HER recipe: envs, agent, replay buffer, goal proposer."""
+"""Factories for the HGG / HER recipe: envs, agent, replay buffer, goal proposal, cycle, run state."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictSequential
 from torchrl.envs import EnvBase
 
 from torchrl_hgg import env_id, make_env, make_reward_fn
+from torchrl_hgg.checkpoint import Checkpoint, RandomState, StateOf
+from torchrl_hgg.cycle import TrainingCycle
 from torchrl_hgg.distances import estimate_goal_diameter
+from torchrl_hgg.energy import TrajectoryEnergy
 from torchrl_hgg.envs.tasks import task_spec
 from torchrl_hgg.exploration import HERExploration
 from torchrl_hgg.loss import HERDDPGLoss
@@ -15,7 +19,7 @@ from torchrl_hgg.networks import make_actor_critic
 from torchrl_hgg.optimizer_step import DDPGOptimizerStep
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer
-from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
+from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.transforms import HGGTransform
 
 
@@ -97,8 +101,8 @@ def goal_space_diameter(eval_env: EnvBase, resets: int = 5) -> float:
     return estimate_goal_diameter(torch.cat(goals).reshape(-1, goals[0].shape[-1]))
 
 
-def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase):
-    """Pool, proposer and the transform that puts HGG's goals into ``train_env``."""
+def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase) -> HGGTransform:
+    """HGG's transform, appended to ``train_env``; its proposer holds the pool."""
     pool = TrajectoryPool(cfg.pool_size, threshold=cfg.pool_threshold)
     spec = task_spec(cfg.task, cfg.distribution)
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -117,7 +121,66 @@ def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase):
     )
     transform = HGGTransform(proposer, make_reward_fn(env_id(cfg.task, cfg.distribution)))
     train_env.append_transform(transform)
-    return pool, proposer, transform
+    return transform
+
+
+def make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step, pool):
+    return TrainingCycle(
+        train_env,
+        TensorDictSequential(nets.actor, exploration),
+        buffer,
+        optimizer_step,
+        episodes=cfg.episodes,
+        horizon=task_spec(cfg.task, cfg.distribution).horizon,
+        updates_per_episode=cfg.updates_per_episode,
+        warmup_steps=cfg.warmup_steps,
+        schedule=cfg.schedule,
+        normalizer_data=cfg.normalizer_data,
+        normalize_next_observation=cfg.normalizer_next_observation,
+        pool=pool,
+    )
+
+
+def make_checkpoint(
+    path, cfg, loss_module, optimizer_step, buffer, proposal, train_env, evaluator
+) -> Checkpoint:
+    """The run's checkpoint: networks, optimisers, replay, goal proposal and every random stream."""
+    components = {
+        "loss_module": loss_module,  # actor, critic, their targets and the normalisers
+        "optimizer_step": optimizer_step,
+        "buffer": buffer,
+        "random": RandomState(),
+        "train_env": StateOf(
+            lambda: env_rng_states(train_env), lambda s: set_env_rng_states(train_env, s)
+        ),
+        "eval_env": StateOf(evaluator.rng_states, evaluator.set_rng_states),
+    }
+    if proposal is not None:
+        components["goal_proposal"] = proposal
+    return _ResumableCheckpoint(path, **components)
+
+
+class _ResumableCheckpoint(Checkpoint):
+    """Also reads the checkpoints the recipe wrote before :class:`Checkpoint` existed."""
+
+    def load(self, upgrade=None) -> dict:
+        return super().load(upgrade=upgrade or _upgrade_first_format)
+
+
+def _upgrade_first_format(state: dict) -> dict:
+    rng = state["rng"]
+    components = {
+        "loss_module": state["loss_module"],
+        "optimizer_step": {key: state[key] for key in ("actor_optimizer", "critic_optimizer")},
+        "buffer": state["buffer"],
+        "random": {"torch": rng["torch"], "numpy": rng["numpy"], "python": rng["python"]},
+        "train_env": rng["train_env"],
+        "eval_env": rng["eval_env"],
+    }
+    if state["transform"] is not None:
+        components["goal_proposal"] = state["transform"]
+    counters = {key: state[key] for key in ("cycle_index", "env_steps", "elapsed")}
+    return {"format": 2, "components": components, "counters": counters}
 
 
 def gym_envs(env: EnvBase):

@@ -1,64 +1,54 @@
 """Train DDPG with Hindsight Goal Generation (HGG) or plain HER on a paper task.
 
 Ren et al., "Exploration via Hindsight Goal Generation", NeurIPS 2019. Every
-cycle resets K envs on the target distribution, lets HGG pick one exploration
-goal per env (a min-cost matching between targets and past trajectories,
-scored by the critic) or keeps the targets (HER), rolls out the K episodes
-(in one batch, or in batches of ``rollout_batch`` each followed by its
-updates), stores them, runs 20 DDPG+HER minibatch updates per episode, and
-evaluates the deterministic policy on the target distribution.
+cycle (``torchrl_hgg.cycle.TrainingCycle``) resets K envs on the target
+distribution, lets HGG pick one exploration goal per env (a min-cost matching
+between targets and past trajectories, scored by the critic) or keeps the
+targets (HER), explores, stores the episodes, runs 20 DDPG+HER minibatch
+updates per episode (``schedule`` says when), and the deterministic policy is
+evaluated on the target distribution.
 
     python recipes/hgg.py                              # HGG+EBP on FetchPush-interval
     python recipes/hgg.py method=her prioritization=none seed=3 epochs=2
     python recipes/hgg.py out=runs/a resume=true       # continue a killed run
 
 Writes to ``out``: ``config.yaml``, ``progress.csv`` (one row per cycle),
-``proposals.csv`` (exploration and target goals of every episode), TorchRL CSV
-logger scalars under ``logs/``, ``checkpoint.pt`` every ``checkpoint_every``
-cycles, and the plots ``success.png`` and ``goals.png``.
+``proposals.csv`` (exploration and target goals of every episode),
+``checkpoint.pt`` every ``checkpoint_every`` cycles, and the plots
+``success.png`` and ``goals.png``. Every key of :class:`Config` is documented
+where it is defined and can be overridden as ``key=value``.
 """
 
 from __future__ import annotations
 
-import csv
-import os
-import random
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import hydra
-import numpy as np
 import torch
 import yaml
 from hydra.core.config_store import ConfigStore
 from omegaconf import OmegaConf
-from tensordict import TensorDict
-from tensordict.nn import TensorDictSequential
-from torchrl.record.loggers.csv import CSVLogger
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from evaluation import Evaluator  # noqa: E402
-from factories import (  # noqa: E402
-    env_rng_states,
-    episode_length,
-    eval_seed,
+from recipes.evaluation import make_evaluator
+from recipes.factories import (
     make_agent,
     make_buffer,
+    make_checkpoint,
     make_envs,
     make_goal_proposal,
+    make_training_cycle,
     seed_everything,
-    set_env_rng_states,
 )
-from plot import plot_curves, plot_goals  # noqa: E402
-
-from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id  # noqa: E402
-from torchrl_hgg.cycle import NormalizerData, Schedule, TrainingCycle  # noqa: E402
-from torchrl_hgg.envs.tasks import task_spec  # noqa: E402
+from recipes.plot import plot_curves, plot_goals
+from recipes.progress import ProgressLog
+from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id
+from torchrl_hgg._validation import check_choice
+from torchrl_hgg.cycle import NormalizerData, Schedule
+from torchrl_hgg.envs.tasks import task_spec
 
 METHODS = ("hgg", "her")
 PRIORITIZATIONS = ("none", "energy")
@@ -73,7 +63,7 @@ class Config:
     method: str = "hgg"  # hgg | her
     prioritization: str = "energy"  # none | energy (the authors' default)
     seed: int = 0
-    # Protocol (appendix C.1; DESIGN.md): epochs x cycles x K episodes
+    # Protocol (appendix C.1; docs/design.md): epochs x cycles x K episodes
     epochs: int = 20
     cycles: int = 20
     episodes: int = 50  # per cycle (K)
@@ -139,9 +129,7 @@ def check_config(cfg: Config) -> None:
     """Stop before any work on values the run cannot use."""
 
     def choice(name, allowed):
-        value = getattr(cfg, name)
-        if value not in allowed:
-            raise ValueError(f"Unknown {name} {value!r}; allowed: {', '.join(allowed)}.")
+        check_choice(name, getattr(cfg, name), allowed)
 
     choice("task", TASKS)
     choice("distribution", DISTRIBUTIONS)
@@ -234,51 +222,6 @@ RESUME_FIXED = (
     "pool_size",
 )
 
-PROGRESS_FIELDS = [
-    "epoch",
-    "cycle",
-    "episode",
-    "env_steps",
-    "test_success",
-    "test_goal_distance",
-    "train_success",
-    "goal_distance",
-    "loss_actor",
-    "loss_value",
-    "pool_size",
-    "cycle_time_s",
-    "time_s",
-]
-
-
-def append_rows(path: Path, fields: list[str], rows: list[dict]) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        if new:
-            writer.writeheader()
-        writer.writerows(rows)
-
-
-def truncate_csv(path: Path, keep) -> None:
-    """Drop rows written after the checkpoint a resumed run restarts from."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        fields, rows = reader.fieldnames, [row for row in reader if keep(row)]
-    with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
-def save_checkpoint(path: Path, state: dict) -> None:
-    # Write then rename: a run killed mid-write keeps its previous checkpoint.
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
 
 def train(cfg: Config) -> Path:
     check_config(cfg)
@@ -288,179 +231,85 @@ def train(cfg: Config) -> Path:
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
 
-    # Envs, agent, replay, goal proposal
+    # Envs, agent, replay buffer, goal proposal (HGG only: HER explores toward the targets)
     train_env, eval_env = make_envs(cfg)
-    horizon = episode_length(cfg)
-    nets, loss_module, updater, exploration = make_agent(cfg, train_env)
+    nets, loss_module, optimizer_step, exploration = make_agent(cfg, train_env)
     buffer, sampler = make_buffer(cfg)
-    pool = proposer = transform = None
-    if cfg.method == "hgg":
-        pool, proposer, transform = make_goal_proposal(cfg, nets, train_env, eval_env)
-    training = TrainingCycle(
-        train_env,
-        TensorDictSequential(nets.actor, exploration),
-        buffer,
-        updater,
-        episodes=cfg.episodes,
-        horizon=horizon,
-        updates_per_episode=cfg.updates_per_episode,
-        warmup_steps=cfg.warmup_steps,
-        schedule=cfg.schedule,
-        normalizer_data=cfg.normalizer_data,
-        normalize_next_observation=cfg.normalizer_next_observation,
-        pool=pool,
-    )
-    evaluator = Evaluator(
-        eval_env,
-        nets.actor,
-        horizon,
-        env_spec=dict(
-            task=cfg.task,
-            distribution=cfg.distribution,
-            num_envs=cfg.eval_episodes,
-            seed=eval_seed(cfg),
-            hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
-        ),
-        background=cfg.background_eval,
-        threads=cfg.threads,
-    )
-    logger = CSVLogger(exp_name="logs", log_dir=str(out))
+    proposal = make_goal_proposal(cfg, nets, train_env, eval_env) if cfg.method == "hgg" else None
+    pool = proposal.proposer.pool if proposal is not None else None
+    training = make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step, pool)
+    evaluator = make_evaluator(cfg, eval_env, nets.actor, horizon=training.horizon)
 
-    def checkpoint_state(cycle_index: int, env_steps: int, elapsed: float) -> dict:
-        return {
-            "cycle_index": cycle_index,
-            "env_steps": env_steps,
-            "elapsed": elapsed,
-            "loss_module": loss_module.state_dict(),
-            **updater.state_dict(),
-            "buffer": buffer.state_dict(),
-            "transform": transform.state_dict() if transform is not None else None,
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "numpy": np.random.get_state(),
-                "python": random.getstate(),
-                "train_env": env_rng_states(train_env),
-                "eval_env": evaluator.rng_states(),
-            },
-        }
-
-    start_cycle, env_steps, elapsed = 0, 0, 0.0
+    # Run state: everything a resumed run needs to continue exactly
+    checkpoint = make_checkpoint(
+        out / "checkpoint.pt", cfg, loss_module, optimizer_step, buffer, proposal, train_env,
+        evaluator,
+    )  # fmt: skip
+    counters = {"cycle_index": 0, "env_steps": 0, "elapsed": 0.0}
     if cfg.resume:
-        state = torch.load(out / "checkpoint.pt", weights_only=False)
-        loss_module.load_state_dict(state["loss_module"])
-        updater.load_state_dict(state)
-        buffer.load_state_dict(state["buffer"])
-        if transform is not None:
-            transform.load_state_dict(state["transform"])
-        torch.set_rng_state(state["rng"]["torch"])
-        np.random.set_state(state["rng"]["numpy"])
-        random.setstate(state["rng"]["python"])
-        set_env_rng_states(train_env, state["rng"]["train_env"])
-        evaluator.set_rng_states(state["rng"]["eval_env"])
-        start_cycle, env_steps, elapsed = state["cycle_index"], state["env_steps"], state["elapsed"]
-        for name in ("progress.csv", "proposals.csv"):
-            truncate_csv(out / name, lambda row: int(row["cycle"]) < start_cycle)
-    else:
-        for name in ("progress.csv", "proposals.csv"):
-            (out / name).unlink(missing_ok=True)
+        counters = checkpoint.load()
+    start, env_steps = counters["cycle_index"], counters["env_steps"]
 
+    # Logging
     total_cycles = cfg.epochs * cfg.cycles
     bar = tqdm(
-        range(start_cycle, total_cycles),
-        initial=start_cycle,
+        range(start, total_cycles),
+        initial=start,
         total=total_cycles,
         disable=not cfg.progress_bar,
         desc=f"{cfg.method}{'+EBP' if cfg.prioritization == 'energy' else ''} {cfg.task}",
     )
-
-    def complete(row: dict) -> dict:
-        row["test_success"], row["test_goal_distance"] = evaluator.result()
-        return row
-
-    def write_progress(row: dict) -> None:
-        append_rows(out / "progress.csv", PROGRESS_FIELDS, [row])
-        for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
-            logger.log_scalar(key, row[key], step=row["episode"])
-        bar.set_postfix(
+    progress = ProgressLog(
+        out,
+        evaluator,
+        start_cycle=start,
+        elapsed=counters["elapsed"],
+        on_row=lambda row: bar.set_postfix(
             success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}"
-        )
+        ),
+    )
 
-    # The worker (background_eval) must not outlive a run that fails.
-    try:
-        pending = None  # a row whose test episodes are still running in the worker
+    try:  # the evaluation worker must not outlive a run that fails
         for cycle_index in bar:
-            cycle_start = time.perf_counter()
-            epoch, cycle = divmod(cycle_index, cfg.cycles)
+            started = time.perf_counter()
             result = training.run()
-            rollout = result["episodes"]
-            env_steps += rollout.numel()
+            episodes = result["episodes"]
+            env_steps += episodes.numel()
 
-            # Log the exploration now; the test figures once the evaluation is in.
-            first = rollout[:, 0]
+            # Log the exploration: goals explored toward and success on the targets
+            first = episodes[:, 0]
             targets = first.get("target_goal", first["desired_goal"])
             goals = first["desired_goal"]
+            reached = sampler.reward_fn(episodes["next", "achieved_goal"][:, -1], targets) == 0
             row = {
-                "epoch": epoch,
+                "epoch": cycle_index // cfg.cycles,
                 "cycle": cycle_index,
                 "episode": (cycle_index + 1) * cfg.episodes,
                 "env_steps": env_steps,
-                # Success on the targets, whatever goal the episode explored toward.
-                "train_success": _target_success(rollout, targets, sampler.reward_fn),
+                "train_success": reached.float().mean().item(),
                 "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
                 "loss_actor": result["loss_actor"].item(),
                 "loss_value": result["loss_value"].item(),
                 "pool_size": len(pool) if pool is not None else 0,
             }
-            write_proposals(out / "proposals.csv", cycle_index, goals, targets)
 
-            # Evaluate: in place, or in the worker while the next cycle trains. A
-            # checkpoint waits for its cycle's evaluation, so it holds every row.
-            if pending is not None:
-                write_progress(complete(pending))
-            evaluator.submit()
-            checkpoint_now = (cycle_index + 1) % cfg.checkpoint_every == 0 or (
-                cycle_index + 1 == total_cycles
+            # Evaluate (in place, or in the worker while the next cycle trains) and checkpoint
+            save = (cycle_index + 1) % cfg.checkpoint_every == 0 or cycle_index + 1 == total_cycles
+            progress.record(
+                row, goals, targets, wait=save or not cfg.background_eval, started=started
             )
-            if checkpoint_now or not cfg.background_eval:
-                complete(row)
-            cycle_time = time.perf_counter() - cycle_start
-            elapsed += cycle_time
-            row.update(cycle_time_s=cycle_time, time_s=elapsed)
-            pending = None if "test_success" in row else row
-            if pending is None:
-                write_progress(row)
-            if checkpoint_now:
-                save_checkpoint(
-                    out / "checkpoint.pt", checkpoint_state(cycle_index + 1, env_steps, elapsed)
+            if save:
+                checkpoint.save(
+                    cycle_index=cycle_index + 1, env_steps=env_steps, elapsed=progress.elapsed
                 )
-
     finally:
         bar.close()
         evaluator.close()
+
     if cfg.plots:
         plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
         plot_goals(out, out / "goals.png")
     return out
-
-
-def write_proposals(path: Path, cycle_index: int, goals, targets) -> None:
-    """One row per episode: its exploration goal and its target."""
-    goal_dim = goals.shape[-1]
-    fields = [f"goal_{d}" for d in range(goal_dim)] + [f"target_{d}" for d in range(goal_dim)]
-    rows = [
-        {
-            "cycle": cycle_index,
-            "env": i,
-            **dict(zip(fields, torch.cat([g, t]).tolist(), strict=True)),
-        }
-        for i, (g, t) in enumerate(zip(goals, targets, strict=True))
-    ]
-    append_rows(path, ["cycle", "env", *fields], rows)
-
-
-def _target_success(rollout: TensorDict, targets: torch.Tensor, reward_fn) -> float:
-    final = rollout["next", "achieved_goal"][:, -1]
-    return (reward_fn(final, targets) == 0).float().mean().item()
 
 
 @hydra.main(version_base=None, config_path="config", config_name="hgg")

@@ -21,8 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from plot import plot_curves  # noqa: E402
+from recipes.plot import plot_curves
 
 RECIPE = Path(__file__).resolve().parent / "hgg.py"
 METHODS = {

@@ -1,16 +1,26 @@
-"""Short recipe runs whose figures must not change unless learning is meant to change."""
+"""Short recipe runs whose figures must not change unless learning is meant to change.
+
+``tests/test_invariance.py`` compares them against ``tests/data/invariance_reference.json``.
+Each configuration is a short FetchPush-interval run across the end of the
+warm-up (6 cycles of K=4 episodes, updates from cycle 3 on); the reference
+holds every column of progress.csv except the timings, and proposals.csv.
+Regenerate it only when a change is meant to alter learning, and say so:
+
+    .venv/bin/python tests/invariance.py
+"""
 
 from __future__ import annotations
 
-import sys
+import csv
+import json
+import tempfile
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-sys.path.insert(0, str(RECIPES))
+from recipes import hgg
 
-import hgg  # noqa: E402
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 TIMING_COLUMNS = ("cycle_time_s", "time_s")
 COMMON = [
@@ -50,3 +60,26 @@ def run_config(overrides: list[str], out: Path) -> Path:
     with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
         cfg = compose(config_name="hgg", overrides=[*overrides, f"out={out}"])
     return hgg.train(cfg)
+
+
+def main() -> None:
+    reference = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, overrides in CONFIGS.items():
+            out = run_config(overrides, Path(tmp) / name)
+            with open(out / "progress.csv", newline="") as f:
+                progress = [
+                    {k: v for k, v in row.items() if k not in TIMING_COLUMNS}
+                    for row in csv.DictReader(f)
+                ]
+            with open(out / "proposals.csv", newline="") as f:
+                proposals = list(csv.DictReader(f))
+            reference[name] = {"overrides": overrides, "progress": progress, "proposals": proposals}
+            print(name, [row["loss_value"] for row in progress])
+    (Path(__file__).parent / "data" / "invariance_reference.json").write_text(
+        json.dumps(reference, indent=1) + "\n"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,16 +1,12 @@
 """Plots and tables over seeds: grouping by method, median and 20-80% band."""
 
 import csv
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
-
-import plot  # noqa: E402
+from recipes import plot
 
 
 def fake_run(root, name, method, prioritization, success):

@@ -1,7 +1,6 @@
 """The HGG / HER recipe end to end on tiny budgets: outputs, resume, bad config."""
 
 import csv
-import sys
 from pathlib import Path
 
 import pytest
@@ -9,10 +8,10 @@ import torch
 import yaml
 from hydra import compose, initialize_config_dir
 
-RECIPES = Path(__file__).resolve().parents[1] / "recipes"
-sys.path.insert(0, str(RECIPES))
+from recipes import hgg
+from recipes.progress import PROGRESS_FIELDS
 
-import hgg  # noqa: E402
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 
 TINY = [
     "task=FetchPush",
@@ -52,7 +51,7 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
     assert int(progress[-1]["env_steps"]) == 6 * 50
     # Random actions and no update until the buffer holds warmup_steps=200 transitions.
     assert progress[0]["loss_value"] == "nan" and progress[1]["loss_value"] != "nan"
-    for key in hgg.PROGRESS_FIELDS:
+    for key in PROGRESS_FIELDS:
         float(progress[-1][key])
     assert 0.0 <= float(progress[-1]["test_success"]) <= 1.0
     assert len(rows(out / "proposals.csv")) == 6
@@ -110,11 +109,11 @@ def test_background_evaluation_gives_the_same_run(tmp_path):
     assert [r["cycle"] for r in b] == ["0", "1", "2"]
     distances = [float(r["test_goal_distance"]) for r in a]
     assert all(d > 0 for d in distances) and len(set(distances)) == 3
-    for key in hgg.PROGRESS_FIELDS:
+    for key in PROGRESS_FIELDS:
         if key not in ("cycle_time_s", "time_s"):
             assert [r[key] for r in a] == [r[key] for r in b], key
-    saved = [torch.load(run / "checkpoint.pt", weights_only=False) for run in (in_place, worker)]
-    assert saved[0]["rng"]["eval_env"] == saved[1]["rng"]["eval_env"]
+    saved = [torch.load(run / "checkpoint.pt", weights_only=True) for run in (in_place, worker)]
+    assert saved[0]["components"]["eval_env"] == saved[1]["components"]["eval_env"]
 
 
 def test_rollout_batches(tmp_path):
@@ -140,7 +139,7 @@ def test_rollout_batches(tmp_path):
 )
 def test_normalizer_data(tmp_path, override, count):
     out = hgg.train(config("plots=false", *override, f"out={tmp_path}"))
-    normalizer = torch.load(out / "checkpoint.pt", weights_only=False)["loss_module"]
+    normalizer = torch.load(out / "checkpoint.pt", weights_only=True)["components"]["loss_module"]
     counts = [v for k, v in normalizer.items() if k.endswith("obs_normalizer.count")]
     assert counts and all(float(v) == count for v in counts)
 
@@ -178,3 +177,43 @@ def test_unsupported_pair_and_energy_for_fingertips(tmp_path):
         hgg.check_config(config("task=FetchSlide", "distribution=obstacle", f"out={tmp_path}"))
     with pytest.raises(ValueError, match="use prioritization=none"):
         hgg.check_config(config("task=HandReach", "prioritization=energy", f"out={tmp_path}"))
+
+
+def test_checkpoint_holds_only_the_filled_buffer(tmp_path):
+    small = hgg.train(config("plots=false", "buffer_size=2000", f"out={tmp_path / 'a'}"))
+    large = hgg.train(config("plots=false", "buffer_size=20", f"out={tmp_path / 'b'}"))
+    sizes = [(run / "checkpoint.pt").stat().st_size for run in (small, large)]
+    # 6 stored episodes either way: the preallocated 2,000-episode storage (100 times the
+    # 20-episode one) is not saved; what grows with the capacity is one energy per slot.
+    assert sizes[0] < 1.2 * sizes[1]
+
+
+def test_resume_reads_the_first_checkpoint_format(tmp_path):
+    """A checkpoint written before Checkpoint existed (one flat dict) still resumes exactly."""
+    common = ("checkpoint_every=1", "plots=false", "method=hgg")
+    straight = hgg.train(config("cycles=3", *common, f"out={tmp_path / 'a'}"))
+    run = hgg.train(config("cycles=2", *common, f"out={tmp_path / 'b'}"))
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    parts, counters = state["components"], state["counters"]
+    random_state = parts["random"]
+    kind, keys, *rest = random_state["numpy"]
+    first_format = {
+        **counters,
+        "loss_module": parts["loss_module"],
+        **parts["optimizer_step"],
+        "buffer": parts["buffer"],
+        "transform": parts["goal_proposal"],
+        "rng": {
+            "torch": random_state["torch"],
+            "numpy": (kind, keys.numpy().astype("uint32"), *rest),
+            "python": random_state["python"],
+            "train_env": parts["train_env"],
+            "eval_env": parts["eval_env"],
+        },
+    }
+    torch.save(first_format, run / "checkpoint.pt")
+    resumed = hgg.train(config("cycles=3", *common, f"out={run}", "resume=true"))
+    assert (
+        rows(resumed / "progress.csv")[-1]["loss_value"]
+        == rows(straight / "progress.csv")[-1]["loss_value"]
+    )

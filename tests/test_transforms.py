@@ -287,3 +287,16 @@ def test_hgg_learns_the_far_point_goal():
     assert success[-1] >= 0.9, success
     # The exploration goals started between start and target, then closed in on the targets.
     assert max(goal_distance[1:5]) > 0.2 and goal_distance[-1] < 0.15, goal_distance
+
+
+def test_target_goals_behind_the_transform_is_plain_her():
+    from torchrl_hgg.proposer import TargetGoals
+
+    env = TransformedEnv(make_point_env(num_envs=3, seed=0), HGGTransform(TargetGoals(), REWARD_FN))
+    plain = make_point_env(num_envs=3, seed=0)
+    rollout, reference = (
+        e.rollout(20, greedy_actor(), break_when_any_done=False) for e in (env, plain)
+    )
+    assert torch.equal(rollout["desired_goal"], rollout["target_goal"])
+    assert torch.equal(rollout["next", "reward"], reference["next", "reward"])
+    assert torch.equal(rollout["desired_goal"], reference["desired_goal"])

@@ -5,13 +5,19 @@
   :class:`RunningNormalizer`, :func:`make_actor_critic`, :class:`HERDDPGLoss`,
   :class:`HERExploration`, :class:`DDPGOptimizerStep`,
 - HGG: :class:`TrajectoryPool`, :class:`HGGGoalProposer`,
-  :func:`bipartite_matching`, :class:`HGGTransform`.
+  :func:`bipartite_matching`, :class:`HGGTransform`,
+- training: :class:`TrainingCycle` (one cycle of exploration and learning),
+  :class:`Checkpoint` (a run's state in one file).
 """
 
 import gymnasium_robotics  # noqa: F401  (registers the simulator's Fetch and Hand envs)
 
+from torchrl_hgg.checkpoint import Checkpoint, RandomState
+from torchrl_hgg.cycle import NormalizerData, Schedule, TrainingCycle
 from torchrl_hgg.distances import estimate_goal_diameter, euclidean_distance
+from torchrl_hgg.energy import TrajectoryEnergy
 from torchrl_hgg.envs import DISTRIBUTIONS, TASKS, env_id, make_env, make_goal_env, make_reward_fn
+from torchrl_hgg.envs.tasks import TaskSpec, task_spec
 from torchrl_hgg.exploration import HERExploration
 from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.matching import assignment_distance, bipartite_matching, task_set_distance
@@ -19,20 +25,28 @@ from torchrl_hgg.networks import make_actor_critic
 from torchrl_hgg.normalizer import RunningNormalizer
 from torchrl_hgg.optimizer_step import DDPGOptimizerStep, UpdateImplementation
 from torchrl_hgg.pool import TrajectoryPool
-from torchrl_hgg.proposer import HGGGoalProposer
-from torchrl_hgg.replay import HERSampler, TrajectoryEnergy, TrajectoryReplayBuffer
+from torchrl_hgg.proposer import GoalProposer, HGGGoalProposer, TargetGoals
+from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.transforms import HGGTransform
 
 __all__ = [
     "DISTRIBUTIONS",
     "TASKS",
+    "Checkpoint",
     "DDPGOptimizerStep",
     "HERDDPGLoss",
     "HERExploration",
     "HERSampler",
+    "GoalProposer",
     "HGGGoalProposer",
     "HGGTransform",
+    "NormalizerData",
+    "RandomState",
     "RunningNormalizer",
+    "Schedule",
+    "TargetGoals",
+    "TaskSpec",
+    "TrainingCycle",
     "TrajectoryEnergy",
     "TrajectoryPool",
     "TrajectoryReplayBuffer",
@@ -47,4 +61,5 @@ __all__ = [
     "make_goal_env",
     "make_reward_fn",
     "task_set_distance",
+    "task_spec",
 ]

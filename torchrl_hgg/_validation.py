@@ -2,7 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from enum import Enum
+
+
+def check_choice(name: str, value, allowed: Sequence[str]) -> None:
+    """Raises a ``ValueError`` naming ``value`` and the allowed ones unless it is one of them.
+
+    Examples:
+        >>> check_choice("method", "hgg", ("hgg", "her"))
+        >>> check_choice("method", "hggg", ("hgg", "her"))
+        Traceback (most recent call last):
+        ...
+        ValueError: Unknown method 'hggg'; allowed: hgg, her.
+    """
+    if value not in allowed:
+        raise ValueError(f"Unknown {name} {value!r}; allowed: {', '.join(map(str, allowed))}.")
 
 
 class Choice(str, Enum):
@@ -14,8 +29,8 @@ class Choice(str, Enum):
         try:
             return cls(value)
         except ValueError:
-            allowed = ", ".join(repr(m.value) for m in cls)
-            raise ValueError(f"Unknown {name} {value!r}; allowed: {allowed}.") from None
+            check_choice(name, value, [repr(m.value) for m in cls])
+            raise
 
 
 def _is_number(value) -> bool:

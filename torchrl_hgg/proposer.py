@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Protocol
 
 import torch
 from tensordict import NestedKey, TensorDict
@@ -14,6 +15,42 @@ from torchrl_hgg._validation import check_positive_int
 from torchrl_hgg.distances import euclidean_distance
 from torchrl_hgg.matching import bipartite_matching
 from torchrl_hgg.pool import TrajectoryPool
+
+
+class GoalProposer(Protocol):
+    """What :class:`~torchrl_hgg.transforms.HGGTransform` asks of a source of exploration goals.
+
+    ``propose(initial_achieved_goal, desired_goal)`` gets the ``[K, goal_dim]``
+    initial achieved goals and targets of the K envs reset together and
+    returns their ``[K, goal_dim]`` exploration goals, in the same order. A
+    proposer with ``state_dict()`` / ``load_state_dict()`` has them saved
+    with the transform. :class:`TargetGoals` (HER), :class:`HGGGoalProposer`
+    and any other curriculum meeting this contract are interchangeable.
+    """
+
+    def propose(
+        self, initial_achieved_goal: torch.Tensor, desired_goal: torch.Tensor
+    ) -> torch.Tensor: ...
+
+
+class TargetGoals:
+    """Proposes the targets themselves: plain HER exploration behind the goal-proposal transform.
+
+    Andrychowicz et al., "Hindsight Experience Replay", NeurIPS 2017: the agent
+    explores toward the task's own goal; with this proposer an
+    :class:`~torchrl_hgg.transforms.HGGTransform` changes nothing but adds the
+    ``target_goal`` entry, so HER and HGG pipelines share their keys.
+
+    Examples:
+        >>> goals = torch.tensor([[0.5, 0.0]])
+        >>> TargetGoals().propose(torch.zeros(1, 2), goals)
+        tensor([[0.5000, 0.0000]])
+    """
+
+    def propose(
+        self, initial_achieved_goal: torch.Tensor, desired_goal: torch.Tensor
+    ) -> torch.Tensor:
+        return desired_goal.clone()
 
 
 class HGGGoalProposer:

@@ -9,7 +9,7 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
-from torchrl_hgg.proposer import HGGGoalProposer
+from torchrl_hgg.proposer import GoalProposer
 
 
 class HGGTransform(Transform):
@@ -39,7 +39,10 @@ class HGGTransform(Transform):
     and noise generator; not the actor and critic, which belong to the agent).
 
     Args:
-        proposer (HGGGoalProposer): proposes the exploration goals.
+        proposer (GoalProposer): proposes the exploration goals, e.g. an
+            :class:`~torchrl_hgg.proposer.HGGGoalProposer` or
+            :class:`~torchrl_hgg.proposer.TargetGoals` (see
+            :class:`~torchrl_hgg.proposer.GoalProposer` for the contract).
         reward_fn (callable): vectorised ``reward_fn(achieved_goal, desired_goal)
             -> reward`` of the env, with leading shapes broadcast and the goal
             dimension reduced (see :func:`~torchrl_hgg.envs.make.make_reward_fn`).
@@ -77,7 +80,7 @@ class HGGTransform(Transform):
 
     def __init__(
         self,
-        proposer: HGGGoalProposer,
+        proposer: GoalProposer,
         reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         *,
         enabled: bool = True,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
 from functools import partial
 
 import gymnasium as gym
@@ -130,11 +129,6 @@ def make_goal_env(
     if seed is not None:
         env.set_seed(seed)
     return env
-
-
-def check_choice(name: str, value, allowed: Sequence[str]) -> None:
-    if value not in allowed:
-        raise ValueError(f"Unknown {name} {value!r}; allowed: {', '.join(allowed)}.")
 
 
 def make_reward_fn(env_id: str, **gym_kwargs):

@@ -33,9 +33,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from torchrl_hgg._validation import Choice
+from torchrl_hgg._validation import Choice, check_choice
 from torchrl_hgg.envs.fetch import Wall
-from torchrl_hgg.envs.make import check_choice, make_goal_env
+from torchrl_hgg.envs.make import make_goal_env
 from torchrl_hgg.envs.regions import Segment
 
 TASKS = (
