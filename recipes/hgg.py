@@ -57,42 +57,36 @@ HER_STRATEGIES = ("future", "final")
 
 @dataclass
 class Config:
-    # Task and method
-    task: str = "FetchPush"
-    distribution: str = "interval"
-    method: str = "hgg"  # hgg | her
-    prioritization: str = "energy"  # none | energy (the authors' default)
-    seed: int = 0
-    # Protocol (appendix C.1; docs/design.md): epochs x cycles x K episodes
+    """Every key of the recipe, with the paper's values as defaults (appendix C; docs/design.md)."""
+
+    # --- env: which task distribution (torchrl_hgg/envs/tasks.py) ---
+    task: str = "FetchPush"  # one of torchrl_hgg.TASKS
+    distribution: str = "interval"  # interval (B.1) | standard (D.2) | obstacle (B.3) | curriculum
+    seed: int = 0  # seeds torch, numpy, python, the exploration envs and (offset) the test envs
+    eval_episodes: int = 100  # test episodes on the targets after every cycle (success at the end)
+
+    # --- protocol: epochs x cycles x K episodes (appendix C.1) ---
     epochs: int = 20
-    cycles: int = 20
-    episodes: int = 50  # per cycle (K)
-    # Episodes rolled out together (None: all K). A cycle runs K / rollout_batch
-    # rollouts, each with one matching of its targets and followed by its
-    # 20 x rollout_batch updates; the authors' code trains after every episode.
-    rollout_batch: Optional[int] = None  # noqa: UP045 (OmegaConf reads typing.Optional)
+    cycles: int = 20  # per epoch
+    episodes: int = 50  # K, episodes (and HGG targets) per cycle
     # When a cycle trains (torchrl_hgg.cycle.Schedule): cycle = the K episodes
     # (or each rollout_batch) rolled out together, then their updates; episode =
     # the authors' code: all K envs reset together (one matching of K targets),
     # then the episodes one after another, each followed by its updates.
     schedule: str = "cycle"
-    eval_episodes: int = 100
-    warmup_steps: int = 10_000  # env steps of random actions before the first update
-    # DDPG + HER
-    buffer_size: int = 10_000  # trajectories
-    batch_size: int = 256
-    updates_per_episode: int = 20
-    her_ratio: float = 0.8
-    her_strategy: str = "future"
-    gamma: float = 0.98
-    polyak: float = 0.95
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
-    action_l2: float = 1.0
-    random_eps: float = 0.3
-    noise_eps: float = 0.2
-    hidden_size: int = 256
-    hidden_layers: int = 3
+    # schedule=cycle only: episodes rolled out together (None: all K). A cycle then
+    # runs K / rollout_batch rollouts, each with one matching of its targets and
+    # followed by its 20 x rollout_batch updates.
+    rollout_batch: Optional[int] = None  # noqa: UP045 (OmegaConf reads typing.Optional)
+    warmup_steps: int = 10_000  # transitions of uniformly random actions before the first update
+
+    # --- replay: DDPG + HER ---
+    method: str = "hgg"  # hgg (goals from HGG's matching) | her (the targets themselves)
+    prioritization: str = "energy"  # none | energy (EBP, the authors' default)
+    buffer_size: int = 10_000  # trajectories kept (FIFO)
+    batch_size: int = 256  # transitions per minibatch
+    her_ratio: float = 0.8  # share of minibatch goals relabelled with achieved goals
+    her_strategy: str = "future"  # future (a later step of the episode) | final (its last step)
     # What feeds the observation and goal normalisers: one minibatch per episode
     # drawn like the training batches, prioritisation included (sampled, the HGG
     # authors' code), or every new transition with HER-relabelled goals (rollout,
@@ -101,25 +95,41 @@ class Config:
     normalizer_data: str = "sampled"
     # Feed the observation normaliser o_{t+1} beside o_t (the authors' code).
     normalizer_next_observation: bool = False
+
+    # --- optim ---
+    updates_per_episode: int = 20  # minibatch updates after each episode, then one target update
+    gamma: float = 0.98  # discount; returns are clipped to [-1 / (1 - gamma), 0]
+    polyak: float = 0.95  # weight of the old target parameters in each target update
+    actor_lr: float = 1e-3  # Adam
+    critic_lr: float = 1e-3  # Adam
+    action_l2: float = 1.0  # penalty on the mean squared (pre-scale) action
     update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
-    # HGG
-    hgg_c: float = 3.0
-    hgg_L: float = 5.0
-    pool_size: int = 1000
-    pool_threshold: float = 0.01
-    goal_noise: float = 0.05  # on x, y of position goals only (appendix C.2)
+
+    # --- network and exploration ---
+    hidden_size: int = 256  # units per hidden layer of actor and critic (ReLU)
+    hidden_layers: int = 3
+    random_eps: float = 0.3  # probability of a uniformly random exploration action
+    noise_eps: float = 0.2  # std of the Gaussian noise on the other actions
+
+    # --- hgg: exploration goals from the matching (torchrl_hgg/proposer.py) ---
+    hgg_c: float = 3.0  # weight c of the initial-state distance in the cost
+    hgg_L: float = 5.0  # Lipschitz constant L of the value term (L* = L / ((1 - gamma) d_max))
+    pool_size: int = 1000  # trajectories the matching draws goals from (FIFO)
+    pool_threshold: float = 0.01  # a trajectory enters the pool if its achieved goal moved more
+    goal_noise: float = 0.05  # std of the noise on x, y of position goals (appendix C.2)
     # Add that noise to the targets while the pool is empty (the authors' code).
     goal_noise_empty_pool: bool = False
-    # Run
+
+    # --- logger and run ---
     out: str = "runs/${task}-${distribution}-${method}-${prioritization}-s${seed}"
-    checkpoint_every: int = 5  # cycles
-    resume: bool = False
-    threads: int = 1
+    checkpoint_every: int = 5  # cycles between checkpoints (and the last cycle)
+    resume: bool = False  # continue the run in `out` from its checkpoint, exactly
+    threads: int = 1  # torch threads of the run (and of its evaluation worker)
     # Run each cycle's test episodes in a worker process while the next cycle
     # trains (same figures; uses a second core, off when runs share the cores).
     background_eval: bool = True
-    progress_bar: bool = True
-    plots: bool = True
+    progress_bar: bool = True  # a tqdm bar over the cycles
+    plots: bool = True  # success.png and goals.png at the end
 
 
 ConfigStore.instance().store(name="hgg_config", node=Config)
