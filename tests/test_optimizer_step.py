@@ -8,6 +8,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DDPGLoss
 
+from torchrl_hgg.cycle import TrainingCycle
 from torchrl_hgg.exploration import HERExploration
 from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.networks import make_actor_critic
@@ -143,10 +144,10 @@ def test_fused_update_needs_a_her_ddpg_loss():
 
 
 def test_ddpg_her_learns_point_goal():
-    # A light protocol keeps this test short (4 updates per episode, one target
-    # update per 10 episodes, where the paper runs 20 and 1); under it the default
-    # goal, 10 full-speed steps away, is not reached in this budget, while goals
-    # within ~0.6 of the start exercise the whole backbone.
+    # A light protocol keeps this test short (4 updates per episode where the
+    # paper runs 20); under it the default goal, 10 full-speed steps away, is not
+    # reached in this budget, while goals within ~0.6 of the start exercise the
+    # whole backbone.
     task = {"goal_center": (-0.2, 0.0), "spread": 0.15}
     torch.manual_seed(0)
     env = make_point_env(num_envs=10, seed=0, **task)
@@ -162,19 +163,28 @@ def test_ddpg_her_learns_point_goal():
     buffer = TrajectoryReplayBuffer(sampler=sampler, capacity=10_000, batch_size=256)
     buffer.set_rng(torch.Generator().manual_seed(0))
     explore = TensorDictSequential(ac.actor, HERExploration(ac.actor))
-    success = []
+    cycle = TrainingCycle(
+        env,
+        explore,
+        buffer,
+        step,
+        episodes=10,
+        horizon=20,
+        updates_per_episode=4,
+        warmup_steps=0,
+        normalizer_data="rollout",
+    )
+
+    def test_success():
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            test = test_env.rollout(20, ac.actor, break_when_any_done=False)
+        return float(test["next", "is_success"][:, -1].sum()) / 100
+
+    success = [test_success()]  # the untrained policy
     for iteration in range(120):
-        with torch.no_grad():
-            episodes = env.rollout(20, explore, break_when_any_done=False)
-        buffer.extend(episodes)
-        step.update_normalizers(sampler.relabel(episodes))
-        for _ in range(40):
-            step.update(buffer.sample())
-        step.update_target()
+        cycle.run()
         if iteration % 10 == 9:
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                test = test_env.rollout(20, ac.actor, break_when_any_done=False)
-            success.append(float(test["next", "is_success"][:, -1].sum()) / 100)
+            success.append(test_success())
             if success[-1] >= 0.9:
                 break
     assert success[0] < 0.9, success  # it was learnt, not given

@@ -5,6 +5,7 @@ from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type, step_mdp
 
+from torchrl_hgg.cycle import TrainingCycle
 from torchrl_hgg.exploration import HERExploration
 from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.networks import make_actor_critic
@@ -263,21 +264,25 @@ def test_hgg_learns_the_far_point_goal():
     )
     env.append_transform(HGGTransform(proposer, point_reward_fn()))
     explore = TensorDictSequential(nets.actor, HERExploration(nets.actor))
+    cycle = TrainingCycle(
+        env,
+        explore,
+        buffer,
+        updater,
+        episodes=envs,
+        horizon=20,
+        updates_per_episode=10,
+        warmup_steps=0,
+        normalizer_data="rollout",
+        pool=pool,
+    )
     success, goal_distance = [], []
-    for cycle in range(40):
-        with torch.no_grad():
-            episodes = env.rollout(20, explore, break_when_any_done=False)
+    for index in range(40):
+        episodes = cycle.run()["episodes"]
         goal_distance.append(
             float((episodes["desired_goal"] - episodes["target_goal"]).norm(dim=-1).mean())
         )
-        buffer.extend(episodes)
-        updater.update_normalizers(sampler.relabel(episodes))
-        for _ in range(envs):
-            for _ in range(10):
-                updater.update(buffer.sample())
-            updater.update_target()
-        pool.add(episodes)
-        if cycle % 5 == 4:
+        if index % 5 == 4:
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 test = test_env.rollout(20, nets.actor, break_when_any_done=False)
             success.append(float(test["next", "is_success"][:, -1].float().mean()))
