@@ -98,7 +98,7 @@ class Evaluator:
         if self._pending is not None:
             raise RuntimeError("submit() called again before result().")
         if self.background:
-            state = {k: v.clone() for k, v in self.actor.state_dict().items()}
+            state = {k: v.detach().cpu().clone() for k, v in self.actor.state_dict().items()}
             self._conn.send(("evaluate", state))
             self._pending = True
         else:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import EnvBase
+from torchrl.record.loggers import get_logger
 
 from torchrl_hgg import env_id, make_env, make_reward_fn
 from torchrl_hgg.checkpoint import Checkpoint, RandomState, StateOf
@@ -23,11 +26,50 @@ from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.transforms import HGGTransform
 
 
+def check_device(device: str) -> torch.device:
+    """The torch device named ``device``, or a ``ValueError`` saying why it cannot be used."""
+    try:
+        parsed = torch.device(device)
+    except RuntimeError:
+        raise ValueError(
+            f"Unknown device {device!r}; use a torch device such as cpu, cuda or cuda:1."
+        ) from None
+    if parsed.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} but CUDA is not available here; use device=cpu.")
+    if parsed.type == "cuda" and (parsed.index or 0) >= torch.cuda.device_count():
+        raise ValueError(
+            f"device={device!r} but only {torch.cuda.device_count()} CUDA device(s) exist."
+        )
+    if parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"device={device!r} but MPS is not available here; use device=cpu.")
+    return parsed
+
+
 def make_envs(cfg):
     """The exploration envs (one rollout batch) and the evaluation envs on the targets."""
-    train_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.rollout_batch, seed=cfg.seed)
-    eval_env = make_env(cfg.task, cfg.distribution, num_envs=cfg.eval_episodes, seed=eval_seed(cfg))
+    train_env = make_env(
+        cfg.task, cfg.distribution, num_envs=cfg.rollout_batch, seed=cfg.seed, device=cfg.device
+    )
+    eval_env = make_env(
+        cfg.task,
+        cfg.distribution,
+        num_envs=cfg.eval_episodes,
+        seed=eval_seed(cfg),
+        device=cfg.device,
+    )
     return train_env, eval_env
+
+
+def make_logger(cfg, out):
+    """A TorchRL logger for the progress columns under ``out/logs`` (``None`` if not asked for)."""
+    if not cfg.logger:
+        return None
+    name = Path(out).name
+    options = {
+        "wandb": {"wandb_kwargs": {"mode": "offline", "dir": str(out), "project": "torchrl-hgg"}},
+        "mlflow": {"mlflow_kwargs": {"tracking_uri": (Path(out) / "mlruns").resolve().as_uri()}},
+    }.get(cfg.logger, {})
+    return get_logger(cfg.logger, str(Path(out) / "logs"), name, **options)
 
 
 def eval_seed(cfg) -> int:
@@ -55,6 +97,8 @@ def make_agent(cfg, env: EnvBase):
         action_high=high,
         hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
     )
+    nets.actor.to(cfg.device)
+    nets.critic.to(cfg.device)  # the normalisers are shared submodules: they move too
     loss = HERDDPGLoss(nets.actor, nets.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
     optimizer_step = DDPGOptimizerStep(
         loss,
@@ -87,7 +131,7 @@ def make_buffer(cfg) -> tuple[TrajectoryReplayBuffer, HERSampler]:
         energy_fn=energy_fn,
     )
     buffer = TrajectoryReplayBuffer(
-        sampler=sampler, capacity=cfg.buffer_size, batch_size=cfg.batch_size
+        sampler=sampler, capacity=cfg.buffer_size, batch_size=cfg.batch_size, device=cfg.device
     )
     return buffer, sampler
 

@@ -21,6 +21,7 @@ where it is defined and can be overridden as ``key=value``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +36,13 @@ from tqdm import tqdm
 
 from recipes.evaluation import make_evaluator
 from recipes.factories import (
+    check_device,
     make_agent,
     make_buffer,
     make_checkpoint,
     make_envs,
     make_goal_proposal,
+    make_logger,
     make_training_cycle,
     seed_everything,
 )
@@ -122,6 +125,12 @@ class Config:
 
     # --- logger and run ---
     out: str = "runs/${task}-${distribution}-${method}-${prioritization}-s${seed}"
+    # Also send the progress columns to a TorchRL logger under out/logs: csv |
+    # tensorboard | wandb | mlflow (the last two offline, in out/); "" for none.
+    logger: str = ""
+    device: str = (
+        "cpu"  # of the networks, replay storage and env tensors (the simulators run on CPU)
+    )
     checkpoint_every: int = 5  # cycles between checkpoints (and the last cycle)
     resume: bool = False  # continue the run in `out` from its checkpoint, exactly
     threads: int = 1  # torch threads of the run (and of its evaluation worker)
@@ -135,8 +144,18 @@ class Config:
 ConfigStore.instance().store(name="hgg_config", node=Config)
 
 
+LOGGERS = ("", "csv", "tensorboard", "wandb", "mlflow")
+
+
 def check_config(cfg: Config) -> None:
     """Stop before any work on values the run cannot use."""
+    known = {field.name for field in dataclasses.fields(Config)}
+    unknown = sorted(set(cfg.keys()) - known) if hasattr(cfg, "keys") else []
+    if unknown:
+        raise ValueError(
+            f"Unknown key(s) {', '.join(unknown)}: the recipe has no such setting (the keys are "
+            "the fields of Config in recipes/hgg.py)."
+        )
 
     def choice(name, allowed):
         check_choice(name, getattr(cfg, name), allowed)
@@ -150,6 +169,8 @@ def check_config(cfg: Config) -> None:
     choice("normalizer_data", [m.value for m in NormalizerData])
     choice("schedule", [m.value for m in Schedule])
     choice("update_implementation", [m.value for m in UpdateImplementation])
+    choice("logger", LOGGERS)
+    check_device(cfg.device)
     if cfg.rollout_batch is None:
         cfg.rollout_batch = cfg.episodes
     if cfg.schedule == "episode" and cfg.rollout_batch != cfg.episodes:
@@ -260,8 +281,9 @@ def train(cfg: Config) -> Path:
         counters = checkpoint.load()
     start, env_steps = counters["cycle_index"], counters["env_steps"]
 
-    # Logging
+    # Logging: progress.csv (and a TorchRL logger if asked), a progress bar
     total_cycles = cfg.epochs * cfg.cycles
+    logger = make_logger(cfg, out)
     bar = tqdm(
         range(start, total_cycles),
         initial=start,
@@ -274,9 +296,7 @@ def train(cfg: Config) -> Path:
         evaluator,
         start_cycle=start,
         elapsed=counters["elapsed"],
-        on_row=lambda row: bar.set_postfix(
-            success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}"
-        ),
+        on_row=lambda row: log_row(row, bar, logger),
     )
 
     try:  # the evaluation worker must not outlive a run that fails
@@ -320,6 +340,13 @@ def train(cfg: Config) -> Path:
         plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
         plot_goals(out, out / "goals.png")
     return out
+
+
+def log_row(row: dict, bar, logger) -> None:
+    bar.set_postfix(success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}")
+    if logger is not None:
+        for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
+            logger.log_scalar(key, row[key], step=row["episode"])
 
 
 @hydra.main(version_base=None, config_path="config", config_name="hgg")

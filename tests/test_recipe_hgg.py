@@ -159,6 +159,10 @@ def test_normalizer_data(tmp_path, override, count):
         ("schedule=batch", "Unknown schedule 'batch'; allowed: cycle, episode"),
         (("schedule=episode", "rollout_batch=1"), "rollout_batch=1 applies to schedule=cycle only"),
         ("resume=true", "no checkpoint"),
+        ("+devices=cuda", "Unknown key\\(s\\) devices: the recipe has no such setting"),
+        ("logger=neptune", "Unknown logger 'neptune'; allowed: , csv, tensorboard, wandb, mlflow"),
+        ("device=gpu7", "Unknown device 'gpu7'"),
+        ("device=cuda:99", "device='cuda:99' but"),
     ],
 )
 def test_bad_config_stops_before_work(tmp_path, override, message):
@@ -216,4 +220,19 @@ def test_resume_reads_the_first_checkpoint_format(tmp_path):
     assert (
         rows(resumed / "progress.csv")[-1]["loss_value"]
         == rows(straight / "progress.csv")[-1]["loss_value"]
+    )
+
+
+def test_tensorboard_logger_and_explicit_device(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = hgg.train(config("plots=false", "logger=tensorboard", "device=cpu", f"out={tmp_path}"))
+    events = list((out / "logs").rglob("events.out.tfevents.*"))
+    assert len(events) == 1
+    accumulator = EventAccumulator(str(events[0].parent))
+    accumulator.Reload()
+    success = accumulator.Scalars("test_success")
+    assert [event.step for event in success] == [3, 6]
+    assert [event.value for event in success] == pytest.approx(
+        [float(row["test_success"]) for row in rows(out / "progress.csv")]
     )
