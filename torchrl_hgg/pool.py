@@ -6,6 +6,7 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
 
 from torchrl_hgg.distances import euclidean_distance
+from torchrl_hgg.episodes import EpisodeAssembler
 
 
 class TrajectoryPool:
@@ -89,6 +90,7 @@ class TrajectoryPool:
         self._cursor = 0
         self._count = 0
         self.offered = 0  # trajectories ever offered, accepted or not
+        self._assembler = EpisodeAssembler()
 
     def __len__(self) -> int:
         return min(self._count, self.pool_size)
@@ -99,7 +101,11 @@ class TrajectoryPool:
         Args:
             rollout (TensorDictBase): trajectory-major data of batch size
                 ``[B, T]`` (or ``[T]`` for one trajectory), as returned by
-                ``env.rollout`` on a batched env: ``achieved_goal_key`` and
+                ``env.rollout`` on a batched env, or a collector's batch
+                (``[B, frames]`` or flattened ``[N]``), which is cut into whole
+                episodes at ``("next", "done")``, unfinished ones waiting for
+                the batch that ends them (see
+                :class:`~torchrl_hgg.episodes.EpisodeAssembler`): ``achieved_goal_key`` and
                 ``("next", achieved_goal_key)`` give ``m(s_0..s_T)`` and
                 ``observation_key`` at step 0 the initial observation.
 
@@ -115,12 +121,9 @@ class TrajectoryPool:
             >>> len(pool) == int(accepted.sum()), pool.trajectories()["achieved_goals"].shape[1:]
             (True, torch.Size([21, 2]))
         """
-        if rollout.ndim == 1:
-            rollout = rollout.unsqueeze(0)
-        if rollout.ndim != 2:
-            raise ValueError(
-                f"rollout must have batch size [B, T] or [T], got {tuple(rollout.batch_size)}."
-            )
+        rollout = self._assembler(rollout)
+        if rollout is None:
+            return torch.zeros(0, dtype=torch.bool)
         achieved = rollout.get(self.achieved_goal_key)
         final = rollout.get(unravel_key(("next", self.achieved_goal_key)))[:, -1:]
         return self.extend(

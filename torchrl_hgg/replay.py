@@ -21,6 +21,7 @@ from torchrl.data.replay_buffers import Sampler, Storage
 
 from torchrl_hgg._validation import Choice, check_positive_int, check_unit
 from torchrl_hgg.energy import TrajectoryEnergy
+from torchrl_hgg.episodes import EpisodeAssembler
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -309,8 +310,10 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
     The storage is a :class:`~torchrl.data.LazyTensorStorage` of ``capacity``
     episodes, each a tensordict of batch size ``[T]`` as returned by
     ``env.rollout(T, break_when_any_done=False)``; :meth:`extend` takes one episode
-    ``[T]`` or a batch ``[B, T]`` (one per env of a batched rollout) and overwrites
-    the oldest episodes once the buffer is full. All episodes must share ``T``.
+    ``[T]`` or a batch ``[B, T]`` (one per env of a batched rollout), or a
+    collector's batches (``[B, frames]`` or flattened), which it cuts into whole
+    episodes, and overwrites the oldest episodes once the buffer is full. All
+    episodes must share ``T``.
     Sampling is delegated to the sampler, typically a :class:`HERSampler`, whose
     relabelled goals and rewards end up in the sampled batch (together with the
     ``"index"`` of each transition as ``(trajectory, step)``).
@@ -350,6 +353,7 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         check_positive_int("batch_size", batch_size)
         if not isinstance(sampler, Sampler):
             raise ValueError(f"sampler must be a torchrl Sampler, got {sampler!r}.")
+        self._assembler = EpisodeAssembler()
         super().__init__(
             storage=LazyTensorStorage(capacity, device=device),
             sampler=sampler,
@@ -358,15 +362,18 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         )
 
     def extend(self, tensordicts: TensorDictBase, **kwargs) -> torch.Tensor:
-        if not isinstance(tensordicts, TensorDictBase):
-            raise ValueError(f"expected a tensordict of episodes, got {type(tensordicts)}.")
-        if tensordicts.batch_dims == 1:
-            tensordicts = tensordicts.unsqueeze(0)
-        if tensordicts.batch_dims != 2:
-            raise ValueError(
-                "expected episodes of batch size [T] or [B, T], got "
-                f"{tuple(tensordicts.batch_size)}."
-            )
+        """Stores the whole episodes in ``tensordicts`` and returns their rows.
+
+        Whole episodes ``[T]`` / ``[B, T]`` go in as they are; collector
+        batches ``[B, frames]`` and flattened ones ``[N]`` are cut into
+        episodes at ``("next", "done")`` by an
+        :class:`~torchrl_hgg.episodes.EpisodeAssembler`, unfinished episodes
+        waiting for the batch that ends them (so no goal is ever relabelled
+        across an episode boundary).
+        """
+        tensordicts = self._assembler(tensordicts)
+        if tensordicts is None:
+            return torch.zeros(0, dtype=torch.long)
         if self._storage.initialized:
             horizon = self._storage._storage.shape[1]
             if tensordicts.shape[1] != horizon:
