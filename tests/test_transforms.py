@@ -1,3 +1,5 @@
+import contextlib
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -305,3 +307,35 @@ def test_target_goals_behind_the_transform_is_plain_her():
     assert torch.equal(rollout["desired_goal"], rollout["target_goal"])
     assert torch.equal(rollout["next", "reward"], reference["next", "reward"])
     assert torch.equal(rollout["desired_goal"], reference["desired_goal"])
+
+
+def test_one_transform_per_proposer():
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), TrajectoryPool(), d_max=2.0)
+    first = HGGTransform(proposer, REWARD_FN)
+    with pytest.raises(ValueError, match="already serves another HGGTransform"):
+        HGGTransform(proposer, REWARD_FN)
+    del first  # a transform that is gone no longer holds its proposer
+    env = SerialEnv(2, lambda: TransformedEnv(make_point_env(), HGGTransform(proposer, REWARD_FN)))
+    with pytest.raises(ValueError, match="already serves another HGGTransform"):
+        env.reset()
+
+
+def _env_with_its_own_transform():
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), TrajectoryPool(), d_max=2.0)
+    return TransformedEnv(make_point_env(), HGGTransform(proposer, REWARD_FN))
+
+
+def test_transform_inside_parallel_workers_is_refused(capfd):
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), TrajectoryPool(), d_max=2.0)
+    transform = HGGTransform(proposer, REWARD_FN)
+    # What a worker process sees: a copy made in another process.
+    transform._owner_pid = -1
+    env = TransformedEnv(make_point_env(seed=0), transform)
+    with pytest.raises(RuntimeError, match="running in a worker process"):
+        env.reset()
+    env = ParallelEnv(2, _env_with_its_own_transform, mp_start_method="fork")
+    with pytest.raises(RuntimeError):  # TorchRL reports a dead worker; the worker says why
+        env.reset()
+    assert "HGGTransform is running in a worker process" in capfd.readouterr().err
+    with contextlib.suppress(RuntimeError):  # closing reports the failed workers again
+        env.close(raise_if_closed=False)

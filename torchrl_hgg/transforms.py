@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import weakref
 from collections.abc import Callable
 
 import torch
@@ -10,6 +13,24 @@ from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
 from torchrl_hgg.proposer import GoalProposer
+
+_PROPOSER_OWNERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _claim(proposer, transform) -> None:
+    """One transform per proposer: several would each match only their own env's targets."""
+    try:
+        owner = _PROPOSER_OWNERS.get(proposer)
+    except TypeError:  # not weak-referenceable: nothing to check against
+        return
+    if owner is not None and owner() is not None:
+        raise ValueError(
+            "this proposer already serves another HGGTransform: each transform would match "
+            "only its own env's targets, so two envs could be sent toward the same trajectory. "
+            "Append one HGGTransform to the batched env instead: "
+            "TransformedEnv(SerialEnv(n, make_env), HGGTransform(proposer, reward_fn))."
+        )
+    _PROPOSER_OWNERS[proposer] = weakref.ref(transform)
 
 
 class HGGTransform(Transform):
@@ -26,7 +47,12 @@ class HGGTransform(Transform):
     ``reward_fn`` (success is ``reward == 0``).
 
     Partial resets of batched envs (a ``"_reset"`` mask) only query goals for
-    the envs being reset; the others keep their episode's goals. The
+    the envs being reset; the others keep their episode's goals. Append the
+    transform once, to the batched env (``SerialEnv``, ``ParallelEnv`` or a
+    batched ``make_env``), in the process that feeds the pool: a proposer
+    shared by several transforms, or a transform running inside worker
+    processes, raises with that advice instead of silently matching each env
+    alone. The
     exploration goal of a running episode is read from the input tensordict of
     each step, where a rollout or collector carries it.
 
@@ -57,6 +83,10 @@ class HGGTransform(Transform):
             Defaults to ``"reward"``.
         success_key (NestedKey, optional): the success flag inside ``"next"``,
             recomputed if present. Defaults to ``"is_success"``.
+        allow_child_process (bool, optional): run in a process started by
+            ``multiprocessing`` (refused by default: that is where
+            ``ParallelEnv`` and multi-process collectors run their envs, with
+            copies of the pool). Defaults to ``False``.
 
     Examples:
         >>> from tensordict.nn import TensorDictModule
@@ -89,6 +119,7 @@ class HGGTransform(Transform):
         target_goal_key: NestedKey = "target_goal",
         reward_key: NestedKey = "reward",
         success_key: NestedKey = "is_success",
+        allow_child_process: bool = False,
     ):
         if not callable(getattr(proposer, "propose", None)):
             raise ValueError(
@@ -99,7 +130,13 @@ class HGGTransform(Transform):
             raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
         if not isinstance(enabled, bool):
             raise ValueError(f"enabled must be a bool, got {enabled!r}.")
+        if not isinstance(allow_child_process, bool):
+            raise ValueError(f"allow_child_process must be a bool, got {allow_child_process!r}.")
         super().__init__()
+        _claim(proposer, self)
+        # Copies of the transform in worker processes hold copies of the proposer's pool.
+        self._owner_pid = os.getpid()
+        self.allow_child_process = allow_child_process
         self.proposer = proposer
         self.reward_fn = reward_fn
         self.enabled = enabled
@@ -116,6 +153,17 @@ class HGGTransform(Transform):
         tensordict_reset.set(self.target_goal_key, target.clone())
         if not self.enabled:
             return tensordict_reset
+        in_child = multiprocessing.parent_process() is not None and not self.allow_child_process
+        if os.getpid() != self._owner_pid or in_child:
+            raise RuntimeError(
+                "HGGTransform is running in a worker process (inside ParallelEnv workers or a "
+                "multi-process collector): its proposer and pool there are copies that the main "
+                "process never feeds, and each worker would match its own targets alone. Append "
+                "the transform in the main process, to the batched env: "
+                "TransformedEnv(ParallelEnv(n, make_env), HGGTransform(proposer, reward_fn)). "
+                "If this child process runs the whole training, pool feeding included, pass "
+                "allow_child_process=True."
+            )
         batch_shape = tensordict_reset.batch_size
         resetting = self._reset_mask(tensordict, batch_shape).reshape(-1)
         if not resetting.any():
