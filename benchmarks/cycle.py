@@ -11,8 +11,8 @@ from the inside by its phase timers:
 - ``store``: buffer extend; ``normalizers``: the normaliser batches,
 - ``sample``: the 1,000 HER minibatches; ``updates``: the 1,000 DDPG updates
   and 50 target updates,
-- ``pool``: the HGG pool update; ``evaluation``: the 100 test episodes,
-  run after the cycle as the recipe does in place.
+- ``evaluation``: the 100 test episodes, run after the cycle as the recipe
+  does in place (the transform's pool feed is part of ``rollout``).
 
 Configurations: ``schedule=cycle`` (the K episodes rolled out together, then
 the updates) and ``schedule=episode`` (the authors': one reset of all K, then
@@ -69,7 +69,6 @@ PHASES = (
     "normalizers",
     "sample",
     "updates",
-    "pool",
     "evaluation",
     "total",
 )
@@ -94,7 +93,6 @@ class Setup:
         nets, _, optimizer_step, exploration = make_agent(cfg, self.train_env)
         buffer, _ = make_buffer(cfg)
         self.proposer_time = 0.0
-        pool = None
         if cfg.method == "hgg":
             proposer = make_goal_proposal(cfg, nets, self.train_env, self.eval_env).proposer
             pool = proposer.pool
@@ -111,7 +109,7 @@ class Setup:
             proposer.propose = timed_propose
         self.actor = nets.actor
         self.cycle = make_training_cycle(
-            cfg, self.train_env, nets, exploration, buffer, optimizer_step, pool
+            cfg, self.train_env, nets, exploration, buffer, optimizer_step
         )
 
     def run(self) -> dict[str, float]:

@@ -146,7 +146,7 @@ def goal_space_diameter(eval_env: EnvBase, resets: int = 5) -> float:
 
 
 def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase) -> HGGTransform:
-    """HGG's transform, appended to ``train_env``; its proposer holds the pool."""
+    """HGG's transform, appended to ``train_env``; its proposer holds the pool the transform feeds."""
     pool = TrajectoryPool(cfg.pool_size, threshold=cfg.pool_threshold)
     spec = task_spec(cfg.task, cfg.distribution)
     generator = torch.Generator().manual_seed(cfg.seed)
@@ -168,7 +168,7 @@ def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase) -> HGGT
     return transform
 
 
-def make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step, pool):
+def make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step):
     return TrainingCycle(
         train_env,
         TensorDictSequential(nets.actor, exploration),
@@ -181,7 +181,6 @@ def make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_ste
         schedule=cfg.schedule,
         normalizer_data=cfg.normalizer_data,
         normalize_next_observation=cfg.normalizer_next_observation,
-        pool=pool,
     )
 
 

@@ -268,7 +268,7 @@ def train(cfg: Config) -> Path:
     buffer, sampler = make_buffer(cfg)
     proposal = make_goal_proposal(cfg, nets, train_env, eval_env) if cfg.method == "hgg" else None
     pool = proposal.proposer.pool if proposal is not None else None
-    training = make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step, pool)
+    training = make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step)
     evaluator = make_evaluator(cfg, eval_env, nets.actor, horizon=training.horizon)
 
     # Run state: everything a resumed run needs to continue exactly

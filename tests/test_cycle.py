@@ -57,7 +57,6 @@ def make_cycle(
     episodes=4,
     num_envs=None,
     warmup_steps=0,
-    pool=None,
     env=None,
     policy=None,
     **kwargs,
@@ -77,7 +76,6 @@ def make_cycle(
         updates_per_episode=3,
         warmup_steps=warmup_steps,
         schedule=schedule,
-        pool=pool,
         **kwargs,
     )
     return cycle, step, buffer
@@ -155,7 +153,7 @@ def test_one_matching_per_reset_batch(schedule, num_envs, calls):
     assert proposer.calls == calls
 
 
-def test_episode_schedule_matches_distinct_trajectories_and_feeds_the_pool_after_the_cycle():
+def test_episode_schedule_matches_distinct_trajectories_from_the_fed_pool():
     actor = TensorDictModule(
         lambda o, g: (g - o).clamp(-1, 1), ["observation", "desired_goal"], ["action"]
     )
@@ -169,9 +167,13 @@ def test_episode_schedule_matches_distinct_trajectories_and_feeds_the_pool_after
     env = TransformedEnv(
         make_point_env(num_envs=4, seed=0), HGGTransform(proposer, point_reward_fn())
     )
-    cycle, _, _ = make_cycle("episode", env=env, pool=pool)
+    cycle, _, _ = make_cycle("episode", env=env)
     first = cycle.run()["episodes"]
+    # The transform fed the pool with each episode as it ended, in env order.
     assert len(pool) == 4 and proposer.last_match is None  # empty pool at the first reset
+    stored = pool.trajectories()["achieved_goals"]
+    assert torch.equal(stored[:, 0], first["achieved_goal"][:, 0])
+    assert torch.equal(stored[:, -1], first["next", "achieved_goal"][:, -1])
     assert torch.equal(first["desired_goal"], first["target_goal"])
     second = cycle.run()["episodes"]
     match = proposer.last_match
@@ -224,3 +226,15 @@ def test_optimizer_step_contract():
             object.__new__(type("S", (), {"update": lambda s, b: None})),
             episodes=2,
         )
+
+
+def test_env_that_replaces_terminal_observations_is_refused():
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper
+
+    vector = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 4,
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    with pytest.raises(ValueError, match="autoreset_mode=SAME_STEP"):
+        make_cycle("cycle", env=GymWrapper(vector))

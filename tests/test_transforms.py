@@ -276,7 +276,6 @@ def test_hgg_learns_the_far_point_goal():
         updates_per_episode=10,
         warmup_steps=0,
         normalizer_data="rollout",
-        pool=pool,
     )
     success, goal_distance = [], []
     for index in range(40):
@@ -339,3 +338,63 @@ def test_transform_inside_parallel_workers_is_refused(capfd):
     assert "HGGTransform is running in a worker process" in capfd.readouterr().err
     with contextlib.suppress(RuntimeError):  # closing reports the failed workers again
         env.close(raise_if_closed=False)
+
+
+def test_pool_is_fed_as_episodes_end_so_a_collectors_next_reset_uses_them():
+    from torchrl.collectors import Collector
+
+    pool = TrajectoryPool(100)
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), pool, d_max=2.0)
+    env = TransformedEnv(make_point_env(num_envs=3, seed=0), HGGTransform(proposer, REWARD_FN))
+    # 30 frames per env and batch: the collector resets envs mid-batch and between batches.
+    collector = Collector(
+        env,
+        greedy_actor(),
+        frames_per_batch=90,
+        total_frames=180,
+        auto_register_policy_transforms=False,
+    )
+    batches = [batch.clone() for batch in collector]
+    collector.shutdown()
+    first, second = batches
+    assert pool.offered == 9  # 60 frames per env: each env ended three 20-step episodes
+    # Episodes started after the first ones ended explore toward matched goals, not targets.
+    assert torch.equal(first["desired_goal"][:, 0], first["target_goal"][:, 0])
+    assert not torch.equal(first["desired_goal"][:, 25], first["target_goal"][:, 25])
+    assert not torch.equal(second["desired_goal"], second["target_goal"])
+
+
+def test_pool_feeding_follows_partial_steps():
+    pool = TrajectoryPool(100, threshold=0.0)
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), pool, d_max=2.0)
+    env = TransformedEnv(make_point_env(num_envs=2, seed=0), HGGTransform(proposer, REWARD_FN))
+    td = env.reset()
+    start = td["achieved_goal"].clone()
+    for steps_of_env in (0, 1):  # env 0's whole episode, then env 1's
+        for _ in range(20):
+            td["action"] = torch.ones(2, 2)
+            td["_step"] = torch.tensor([steps_of_env == 0, steps_of_env == 1])
+            td = env.step_mdp(env.step(td))
+        assert len(pool) == steps_of_env + 1
+    goals = pool.trajectories()["achieved_goals"]
+    assert goals.shape == (2, 21, 2) and torch.equal(goals[:, 0], start)
+    # Each trajectory moved only while its own env stepped: 20 steps of 0.1 along (1, 1), clipped.
+    assert torch.allclose(goals[:, -1], (start + 2.0).clamp(max=1.0))
+
+
+def _self_resetting_vector_env():
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper
+
+    vector = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 2,
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    return GymWrapper(vector)
+
+
+def test_envs_that_replace_terminal_observations_are_refused():
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), TrajectoryPool(), d_max=2.0)
+    env = TransformedEnv(_self_resetting_vector_env(), HGGTransform(proposer, REWARD_FN))
+    with pytest.raises(ValueError, match="autoreset_mode=SAME_STEP, which replaces the last"):
+        env.reset()

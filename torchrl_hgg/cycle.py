@@ -1,12 +1,12 @@
-"""The training cycle of HGG and HER: explore K episodes, store them, learn, feed the pool.
+"""The training cycle of HGG and HER: explore K episodes, store them, learn.
 
 One cycle of Ren et al. (NeurIPS 2019, Alg. 1, with the protocol of appendix
 C.1): K envs reset on the target distribution (a goal-proposal transform such
 as :class:`~torchrl_hgg.transforms.HGGTransform` swaps in its exploration
 goals on that reset), the K episodes go into the replay buffer, the
 observation and goal normalisers are fed, each episode is followed by
-``updates_per_episode`` minibatch updates and one target update, and the
-trajectories are offered to the HGG pool. Until the buffer holds
+``updates_per_episode`` minibatch updates and one target update (the
+transform offers each finished episode to the HGG pool). Until the buffer holds
 ``warmup_steps`` transitions the actions are uniformly random and no update
 runs.
 """
@@ -23,7 +23,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_hgg._validation import Choice, check_positive_int
-from torchrl_hgg.pool import TrajectoryPool
+from torchrl_hgg.envs.make import check_terminal_observations
 from torchrl_hgg.replay import TrajectoryReplayBuffer
 
 
@@ -69,15 +69,14 @@ class TrainingCycle:
     Each call of :meth:`run` explores ``episodes`` (K) episodes of ``horizon``
     steps in ``env``, stores them in ``buffer``, feeds the normalisers, runs
     ``updates_per_episode`` minibatch updates and one target update per
-    episode with ``optimizer_step`` and offers the trajectories to ``pool``.
-    The goals the episodes explore toward are the env's own (HER), or whatever
-    a goal-proposal transform of ``env`` puts there on reset (HGG): the cycle
-    does not call the proposer, it only feeds the pool the proposer reads.
+    episode with ``optimizer_step``. The goals the episodes explore toward are
+    the env's own (HER), or whatever a goal-proposal transform of ``env`` puts
+    there on reset (HGG): the cycle calls no proposer, and the transform
+    itself feeds its pool with every episode that ends.
 
     Phase timings of the last cycle are in :attr:`timings` (seconds):
     ``rollout`` (including the proposals made on reset), ``store``,
-    ``normalizers``, ``sample``, ``updates`` (minibatch and target updates)
-    and ``pool``.
+    ``normalizers``, ``sample`` and ``updates`` (minibatch and target updates).
 
     Args:
         env (EnvBase): batched goal-conditioned env; its batch size is the
@@ -109,9 +108,6 @@ class TrainingCycle:
             normaliser ``o_{t+1}`` beside ``o_t`` (the authors' code
             concatenates both; their goal, fed twice, gives the same statistics
             as once). Defaults to ``False`` (``o_t`` only, the HER baselines).
-        pool (TrajectoryPool, optional): HGG's pool, fed after the episodes
-            (``"episode"``: after the cycle, as the authors; ``"cycle"``: after
-            each rollout batch). Defaults to ``None``.
         observation_key (NestedKey, optional): Defaults to ``"observation"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
         action_key (NestedKey, optional): Defaults to ``"action"``.
@@ -151,7 +147,6 @@ class TrainingCycle:
         schedule: Schedule | str = Schedule.CYCLE,
         normalizer_data: NormalizerData | str = NormalizerData.SAMPLED,
         normalize_next_observation: bool = False,
-        pool: TrajectoryPool | None = None,
         observation_key: NestedKey = "observation",
         desired_goal_key: NestedKey = "desired_goal",
         action_key: NestedKey = "action",
@@ -172,8 +167,7 @@ class TrainingCycle:
             raise ValueError(
                 f"normalize_next_observation must be a bool, got {normalize_next_observation!r}."
             )
-        if pool is not None and not isinstance(pool, TrajectoryPool):
-            raise ValueError(f"pool must be a TrajectoryPool or None, got {type(pool).__name__}.")
+        check_terminal_observations(env)
         batch = env.batch_size.numel() if env.batch_size else 1
         if self.schedule is Schedule.EPISODE and batch != self.episodes:
             raise ValueError(
@@ -190,7 +184,6 @@ class TrainingCycle:
         self.optimizer_step = optimizer_step
         self.warmup_steps = warmup_steps
         self.normalize_next_observation = normalize_next_observation
-        self.pool = pool
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
         self.action_key = action_key
@@ -244,7 +237,6 @@ class TrainingCycle:
             if self.warm:
                 for _ in range(rollout.shape[0]):
                     self._learn()
-            self._feed_pool(rollout)
             batches.append(rollout)
         return torch.cat(batches)
 
@@ -263,7 +255,6 @@ class TrainingCycle:
                 self._learn()
             episodes.append(episode)
         episodes = torch.cat(episodes)
-        self._feed_pool(episodes)
         return episodes
 
     def _explore_one(self, state: TensorDictBase, index: int):
@@ -335,9 +326,3 @@ class TrainingCycle:
         self.optimizer_step.update_target()
         self._timer["updates"] += time.perf_counter() - start
         self.updates += self.updates_per_episode
-
-    def _feed_pool(self, episodes: TensorDictBase) -> None:
-        if self.pool is not None:
-            start = time.perf_counter()
-            self.pool.add(episodes)
-            self._timer["pool"] += time.perf_counter() - start

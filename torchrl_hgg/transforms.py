@@ -12,6 +12,7 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs.transforms import Transform
 
+from torchrl_hgg.envs.make import check_terminal_observations
 from torchrl_hgg.proposer import GoalProposer
 
 _PROPOSER_OWNERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -83,6 +84,14 @@ class HGGTransform(Transform):
             Defaults to ``"reward"``.
         success_key (NestedKey, optional): the success flag inside ``"next"``,
             recomputed if present. Defaults to ``"is_success"``.
+        feed_pool (bool, optional): offer every finished episode (done) to the
+            proposer's ``pool``, if it has one, as soon as it ends, so that the
+            next reset matches against it; with ``False`` the user feeds the
+            pool (``pool.add(rollout)``). Defaults to ``True``.
+        observation_key (NestedKey, optional): the observation whose first
+            value in an episode the pool keeps. Defaults to ``"observation"``.
+        done_key (NestedKey, optional): the end-of-episode flag inside
+            ``"next"``. Defaults to ``"done"``.
         allow_child_process (bool, optional): run in a process started by
             ``multiprocessing`` (refused by default: that is where
             ``ParallelEnv`` and multi-process collectors run their envs, with
@@ -119,6 +128,9 @@ class HGGTransform(Transform):
         target_goal_key: NestedKey = "target_goal",
         reward_key: NestedKey = "reward",
         success_key: NestedKey = "is_success",
+        feed_pool: bool = True,
+        observation_key: NestedKey = "observation",
+        done_key: NestedKey = "done",
         allow_child_process: bool = False,
     ):
         if not callable(getattr(proposer, "propose", None)):
@@ -136,7 +148,17 @@ class HGGTransform(Transform):
         _claim(proposer, self)
         # Copies of the transform in worker processes hold copies of the proposer's pool.
         self._owner_pid = os.getpid()
+        if not isinstance(feed_pool, bool):
+            raise ValueError(f"feed_pool must be a bool, got {feed_pool!r}.")
         self.allow_child_process = allow_child_process
+        self.feed_pool = feed_pool
+        self.observation_key = observation_key
+        self.done_key = done_key
+        # The running episode of each env: its achieved goals so far and first observation.
+        self._episode_goals: torch.Tensor | None = None
+        self._episode_length: torch.Tensor | None = None
+        self._episode_start: torch.Tensor | None = None
+        self._checked_parent = False
         self.proposer = proposer
         self.reward_fn = reward_fn
         self.enabled = enabled
@@ -164,6 +186,9 @@ class HGGTransform(Transform):
                 "If this child process runs the whole training, pool feeding included, pass "
                 "allow_child_process=True."
             )
+        if not self._checked_parent and self.parent is not None:
+            check_terminal_observations(self.parent)
+            self._checked_parent = True
         batch_shape = tensordict_reset.batch_size
         resetting = self._reset_mask(tensordict, batch_shape).reshape(-1)
         if not resetting.any():
@@ -173,7 +198,53 @@ class HGGTransform(Transform):
         goals = target.reshape(-1, goal_dim).clone()
         goals[resetting] = self.proposer.propose(achieved[resetting], goals[resetting]).to(goals)
         tensordict_reset.set(self.desired_goal_key, goals.reshape(target.shape))
+        if self._pool is not None:
+            observation = tensordict_reset.get(self.observation_key)
+            self._start_episodes(resetting, achieved, observation.reshape(achieved.shape[0], -1))
         return tensordict_reset
+
+    @property
+    def _pool(self):
+        return getattr(self.proposer, "pool", None) if self.feed_pool else None
+
+    def _start_episodes(self, resetting, achieved, observation) -> None:
+        envs, goal_dim = achieved.shape
+        if self._episode_goals is None or self._episode_goals.shape[0] != envs:
+            self._episode_goals = achieved.new_zeros(envs, 64, goal_dim)
+            self._episode_length = torch.zeros(envs, dtype=torch.long, device=achieved.device)
+            self._episode_start = observation.new_zeros(observation.shape)
+        index = resetting.nonzero().squeeze(-1).to(achieved.device)
+        self._episode_goals[index, 0] = achieved[index]
+        self._episode_length[index] = 1
+        self._episode_start[index] = observation[index]
+
+    def _record_step(self, tensordict, next_tensordict) -> None:
+        if self._episode_goals is None:
+            return
+        envs, capacity, goal_dim = self._episode_goals.shape
+        achieved = next_tensordict.get(self.achieved_goal_key).reshape(envs, goal_dim)
+        done = next_tensordict.get(self.done_key).reshape(envs, -1).any(-1)
+        stepping = tensordict.get("_step", None)
+        stepping = torch.ones_like(done) if stepping is None else stepping.reshape(envs, -1).any(-1)
+        # Envs in an episode that take this step (a partial step leaves the others waiting).
+        stepping = stepping.to(done.device) & (self._episode_length > 0)
+        index = stepping.nonzero().squeeze(-1)
+        if not index.numel():
+            return
+        if int(self._episode_length[index].max()) >= capacity:
+            grown = self._episode_goals.new_zeros(envs, 2 * capacity, goal_dim)
+            grown[:, :capacity] = self._episode_goals
+            self._episode_goals = grown
+        self._episode_goals[index, self._episode_length[index]] = achieved[index]
+        self._episode_length[index] += 1
+        finished = index[done[index]]
+        for length in torch.unique(self._episode_length[finished]).tolist():
+            ended = finished[self._episode_length[finished] == length]
+            self._pool.extend(
+                self._episode_goals[ended, :length].clone(),
+                initial_observation=self._episode_start[ended].clone(),
+            )
+        self._episode_length[finished] = 0
 
     def _reset_mask(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> torch.Tensor:
         reset = None
@@ -200,6 +271,8 @@ class HGGTransform(Transform):
         success = next_tensordict.get(self.success_key, None)
         if success is not None:
             next_tensordict.set(self.success_key, (reward == 0).reshape(success.shape).to(success))
+        if self._pool is not None:
+            self._record_step(tensordict, next_tensordict)
         return next_tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:

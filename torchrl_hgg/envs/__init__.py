@@ -1,6 +1,6 @@
 """The paper's task distributions as gymnasium and TorchRL environments."""
 
-from torchrl_hgg.envs.make import make_goal_env, make_reward_fn
+from torchrl_hgg.envs.make import check_terminal_observations, make_goal_env, make_reward_fn
 from torchrl_hgg.envs.tasks import (
     DISTRIBUTIONS,
     TASK_SPECS,
@@ -21,6 +21,7 @@ __all__ = [
     "TASK_SPECS",
     "GoalKind",
     "TaskSpec",
+    "check_terminal_observations",
     "task_spec",
     "env_id",
     "make_env",

@@ -131,6 +131,45 @@ def make_goal_env(
     return env
 
 
+def check_terminal_observations(env) -> None:
+    """Raises if ``env`` steps a gymnasium vector env that zero-fills terminal observations.
+
+    With a vector env that resets its envs itself (``GymEnv(id,
+    num_envs=N)``, any ``autoreset_mode`` but ``DISABLED``), the
+    ``("next", ...)`` observation of an episode's last step is not the real
+    last state (zeros, or the next episode's first state): HER would relabel with fake goals and the HGG pool would
+    keep trajectories ending at the origin. :func:`make_goal_env`, a
+    ``SerialEnv`` / ``ParallelEnv`` of single envs, or a vector env with
+    ``autoreset_mode=DISABLED`` keep the real last state.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> from torchrl.envs import GymWrapper
+        >>> import torchrl_hgg.testing
+        >>> check_terminal_observations(make_goal_env("torchrl_hgg/PointGoal-v0", num_envs=2))
+        >>> vector = gym.vector.SyncVectorEnv([lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 2,
+        ...                                   autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        >>> check_terminal_observations(GymWrapper(vector))
+        Traceback (most recent call last):
+        ...
+        ValueError: this env steps a gymnasium SyncVectorEnv with autoreset_mode=SAME_STEP, ...
+    """
+    base = env
+    while hasattr(base, "base_env"):
+        base = base.base_env
+    vector = getattr(base, "_env", None)
+    mode = getattr(vector, "autoreset_mode", None)
+    if isinstance(vector, gym.vector.VectorEnv) and mode is not gym.vector.AutoresetMode.DISABLED:
+        raise ValueError(
+            f"this env steps a gymnasium {type(vector).__name__} with autoreset_mode="
+            f"{getattr(mode, 'name', mode)}, which replaces the last observation of every "
+            "episode (fake HER goals, pool trajectories that do not end where the episode did). "
+            "Build it with "
+            "torchrl_hgg.make_env / make_goal_env, a SerialEnv or ParallelEnv of single envs, or "
+            "a vector env with autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED."
+        )
+
+
 def make_reward_fn(env_id: str, **gym_kwargs):
     """The env's sparse goal reward as a vectorised torch function.
 
