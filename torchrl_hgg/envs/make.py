@@ -155,9 +155,12 @@ def check_terminal_observations(env) -> None:
         ValueError: this env steps a gymnasium SyncVectorEnv with autoreset_mode=SAME_STEP, ...
     """
     base = env
-    while hasattr(base, "base_env"):
+    while isinstance(base, TransformedEnv):
         base = base.base_env
-    vector = getattr(base, "_env", None)
+    # Only a gymnasium wrapper holds a vector env (a batched env would forward the lookup).
+    if not isinstance(base, GymWrapper):
+        return
+    vector = base._env
     mode = getattr(vector, "autoreset_mode", None)
     if isinstance(vector, gym.vector.VectorEnv) and mode is not gym.vector.AutoresetMode.DISABLED:
         raise ValueError(
