@@ -57,6 +57,13 @@ def make_evaluator(cfg, eval_env: EnvBase, actor, *, horizon: int) -> Evaluator:
 class Evaluator:
     """Evaluates snapshots of the actor, here or in a worker process.
 
+    Why not ``torchrl.collectors.Evaluator``: the paper's test metric is the
+    success at the last step of each of 100 episodes, and a run must give the
+    same figures evaluated in place, in the background or after a resume, so
+    the evaluation envs' random streams are handed to the worker and saved in
+    every checkpoint (:meth:`rng_states`); TorchRL's evaluator reports returns
+    and builds its envs inside its own thread or process.
+
     Args:
         eval_env (EnvBase): the evaluation envs. In the background their random
             streams move to a worker's copy made with ``env_spec``; this env is

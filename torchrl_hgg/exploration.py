@@ -30,6 +30,14 @@ class HERExploration(TensorDictModuleBase):
     ``TensorDictSequential``. The action key and bounds are the actor's (see
     :func:`~torchrl_hgg.networks.actor_action`).
 
+    TorchRL's modules give the same distribution when composed as
+    ``EGreedyModule(eps_init=eps_end=random_eps)`` after
+    ``AdditiveGaussianModule(sigma_init=sigma_end=noise_std)`` (with the
+    sigma scaled to the action's half-range and the result clipped); they
+    draw their random numbers in another order, so switching would change
+    every committed run's figures. This module keeps the baselines' order in
+    one place, for exact reproduction.
+
     Args:
         actor (TensorDictModuleBase): the actor whose action is explored around,
             e.g. from :func:`~torchrl_hgg.networks.make_actor_critic`.

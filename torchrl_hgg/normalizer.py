@@ -21,6 +21,15 @@ class RunningNormalizer(nn.Module):
     Reference: Andrychowicz et al., "Hindsight Experience Replay", NeurIPS 2017
     (the OpenAI-baselines implementation: eps ``1e-2``, clip range ``5``).
 
+    Why not TorchRL's ``VecNorm`` or ``ObservationNorm``: both are env
+    transforms, so the replay buffer would hold observations normalised by the
+    statistics of their collection time (``VecNorm``, with decaying moments)
+    or by fixed ones (``ObservationNorm``). HER relabels goals with achieved
+    goals and recomputes the rewards from them, so goals must stay raw in the
+    buffer and be normalised only as network inputs, at training time, with
+    the current cumulative statistics; this module does that, shared by actor,
+    critic and their targets.
+
     Args:
         size (int): size of the last dimension of the normalised inputs.
 

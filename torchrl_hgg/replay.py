@@ -71,6 +71,15 @@ class HERSampler(Sampler):
     stored values in the sampled batch. Energies of new trajectories are computed
     once, at the first sample after they were written.
 
+    Why not :class:`torchrl.data.HERReplayBuffer` (torchrl 0.14): its future
+    goals may be the current step's achieved goal, where HGG and the HER
+    baselines draw from steps ``t+1 .. T``; it reads the interleaved episodes of
+    a multi-env batch as one episode; it fails once its storage is full and is
+    extended by a batch; its storage is 1-D; and it has no per-trajectory
+    energy prioritisation. A trajectory-major storage with this sampler has
+    none of those problems, and collector batches are cut into whole episodes
+    first (:class:`~torchrl_hgg.episodes.EpisodeAssembler`).
+
     Args:
         reward_fn (callable): vectorised ``reward_fn(achieved_goal, desired_goal)``
             over any leading shape (see :func:`torchrl_hgg.make_reward_fn`).
