@@ -127,10 +127,13 @@ def test_disabled_is_identical_to_the_plain_env(num_envs):
     assert set(rollout.keys(True, True)) - set(reference.keys(True, True)) == {
         "target_goal",
         ("next", "target_goal"),
+        "target_reward",
+        ("next", "target_reward"),
     }
     for key in reference.keys(True, True):
         torch.testing.assert_close(rollout[key], reference[key], rtol=0, atol=0)
     assert torch.equal(rollout["target_goal"], rollout["desired_goal"])
+    assert torch.equal(rollout["next", "target_reward"], rollout["next", "reward"])
     assert hgg_of(env).proposer.last_match is None
 
 
@@ -398,3 +401,16 @@ def test_envs_that_replace_terminal_observations_are_refused():
     env = TransformedEnv(_self_resetting_vector_env(), HGGTransform(proposer, REWARD_FN))
     with pytest.raises(ValueError, match="autoreset_mode=SAME_STEP, which replaces the last"):
         env.reset()
+
+
+def test_the_targets_reward_is_kept_beside_the_exploration_reward():
+    plain = make_point_env(num_envs=3, seed=0)
+    env = TransformedEnv(make_point_env(num_envs=3, seed=0), make_transform(start_pool()))
+    actions = fixed_actions(plain.batch_size)
+    reference, rollout = rollout_with(plain, actions), rollout_with(env, actions)
+    assert not torch.equal(rollout["desired_goal"], rollout["target_goal"])
+    # The env's own reward (against the target) survives...
+    assert torch.equal(rollout["next", "target_reward"], reference["next", "reward"])
+    # ...while the reward the agent learns from is against the exploration goal.
+    expected = REWARD_FN(rollout["next", "achieved_goal"], rollout["desired_goal"])
+    assert torch.equal(rollout["next", "reward"].squeeze(-1), expected)

@@ -57,6 +57,14 @@ class HGGTransform(Transform):
     exploration goal of a running episode is read from the input tensordict of
     each step, where a rollout or collector carries it.
 
+    Two rewards: the env's own reward, against the target, is kept as
+    ``("next", target_reward_key)``; ``("next", reward_key)`` becomes the
+    reward against the exploration goal, which HER relabels and the agent
+    learns from. A ``RewardSum`` appended after this transform sums the
+    exploration reward, one placed before it the target's; the task's return
+    is also the sum of ``("next", target_reward_key)`` over the episode
+    (an observation entry, zero at reset).
+
     With ``enabled=False`` (settable at any time) the env behaves exactly as
     without the transform, except that ``target_goal_key`` holds a copy of the
     env's goal, so specs and downstream code do not change.
@@ -82,6 +90,9 @@ class HGGTransform(Transform):
             Defaults to ``"target_goal"``.
         reward_key (NestedKey, optional): the reward inside ``"next"``.
             Defaults to ``"reward"``.
+        target_reward_key (NestedKey, optional): where the env's own reward
+            (against the target) is kept inside ``"next"``. Defaults to
+            ``"target_reward"``.
         success_key (NestedKey, optional): the success flag inside ``"next"``,
             recomputed if present. Defaults to ``"is_success"``.
         feed_pool (bool, optional): offer every finished episode (done) to the
@@ -127,6 +138,7 @@ class HGGTransform(Transform):
         desired_goal_key: NestedKey = "desired_goal",
         target_goal_key: NestedKey = "target_goal",
         reward_key: NestedKey = "reward",
+        target_reward_key: NestedKey = "target_reward",
         success_key: NestedKey = "is_success",
         feed_pool: bool = True,
         observation_key: NestedKey = "observation",
@@ -166,6 +178,7 @@ class HGGTransform(Transform):
         self.desired_goal_key = desired_goal_key
         self.target_goal_key = target_goal_key
         self.reward_key = reward_key
+        self.target_reward_key = target_reward_key
         self.success_key = success_key
 
     def _reset(
@@ -173,6 +186,10 @@ class HGGTransform(Transform):
     ) -> TensorDictBase:
         target = tensordict_reset.get(self.desired_goal_key)
         tensordict_reset.set(self.target_goal_key, target.clone())
+        # An observation-like entry (as RewardSum's episode_reward): zero at reset.
+        reward_spec = self.parent.full_reward_spec[self.reward_key] if self.parent else None
+        shape = reward_spec.shape if reward_spec is not None else (*target.shape[:-1], 1)
+        tensordict_reset.set(self.target_reward_key, torch.zeros(shape, device=target.device))
         if not self.enabled:
             return tensordict_reset
         in_child = multiprocessing.parent_process() is not None and not self.allow_child_process
@@ -261,6 +278,7 @@ class HGGTransform(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         target = next_tensordict.get(self.desired_goal_key)
         next_tensordict.set(self.target_goal_key, target.clone())
+        next_tensordict.set(self.target_reward_key, next_tensordict.get(self.reward_key).clone())
         if not self.enabled:
             return next_tensordict
         goal = tensordict.get(self.desired_goal_key)
@@ -278,6 +296,12 @@ class HGGTransform(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         observation_spec[self.target_goal_key] = observation_spec[self.desired_goal_key].clone()
         return observation_spec
+
+    def transform_output_spec(self, output_spec: Composite) -> Composite:
+        output_spec = super().transform_output_spec(output_spec)
+        reward_spec = output_spec["full_reward_spec"][self.reward_key]
+        output_spec["full_observation_spec"][self.target_reward_key] = reward_spec.clone()
+        return output_spec
 
     def get_extra_state(self) -> dict:
         has_state = callable(getattr(self.proposer, "state_dict", None))
