@@ -96,9 +96,8 @@ def make_agent(cfg, env: EnvBase):
         action_low=low,
         action_high=high,
         hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
+        device=cfg.device,
     )
-    nets.actor.to(cfg.device)
-    nets.critic.to(cfg.device)  # the normalisers are shared submodules: they move too
     loss = HERDDPGLoss(nets.actor, nets.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
     optimizer_step = DDPGOptimizerStep(
         loss,

@@ -78,3 +78,13 @@ def test_bad_hyperparameters_raise(kwargs, match):
     args = {"obs_dim": 3, "goal_dim": 2, "action_dim": 2, "hidden_sizes": (8,), **kwargs}
     with pytest.raises(ValueError, match=match):
         make_actor_critic(**args)
+
+
+def test_device_argument_places_networks_and_normalizers():
+    # The meta device proves the argument is honoured without needing an accelerator.
+    nets = make_actor_critic(3, 2, 2, hidden_sizes=(8,), device="meta")
+    tensors = [*nets.actor.parameters(), *nets.critic.parameters(), *nets.actor.buffers()]
+    assert tensors and all(t.device.type == "meta" for t in tensors)
+    assert nets.obs_normalizer.sum.device.type == "meta"
+    cpu = make_actor_critic(3, 2, 2, hidden_sizes=(8,), device="cpu")
+    assert all(p.device.type == "cpu" for p in cpu.actor.parameters())

@@ -66,3 +66,8 @@ def test_bad_arguments_raise(kwargs, match):
 def test_wrong_width_raises():
     with pytest.raises(ValueError, match="last dimension 3"):
         RunningNormalizer(3).update(torch.zeros(2, 4))
+
+
+def test_device_argument():
+    norm = RunningNormalizer(3, device="meta")
+    assert {buffer.device.type for buffer in norm.buffers()} == {"meta"}

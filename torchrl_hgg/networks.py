@@ -208,6 +208,7 @@ def make_actor_critic(
     desired_goal_key: NestedKey = "desired_goal",
     action_key: NestedKey = "action",
     state_action_value_key: NestedKey = "state_action_value",
+    device: str | torch.device = "cpu",
 ) -> ActorCritic:
     """Goal-conditioned DDPG actor and critic as ``TensorDictModule``s.
 
@@ -236,6 +237,9 @@ def make_actor_critic(
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
         action_key (NestedKey, optional): Defaults to ``"action"``.
         state_action_value_key (NestedKey, optional): Defaults to ``"state_action_value"``.
+        device (str or torch.device, optional): where the networks and their
+            normalisers live; they are initialised on the CPU first, so a seed
+            gives the same initial parameters on every device. Defaults to ``"cpu"``.
 
     Examples:
         >>> from torchrl_hgg.testing import make_point_env
@@ -264,6 +268,8 @@ def make_actor_critic(
         in_keys=[observation_key, desired_goal_key, action_key],
         out_keys=[state_action_value_key],
     )
+    actor.to(device)
+    critic.to(device)  # the normalisers are shared submodules: they move with both
     return ActorCritic(actor, critic, obs_normalizer, goal_normalizer)
 
 

@@ -37,6 +37,8 @@ class RunningNormalizer(nn.Module):
         eps (float, optional): floor of the standard deviation. Defaults to ``1e-2``.
         clip (float, optional): normalised values are clipped to ``[-clip, clip]``.
             Defaults to ``5.0``.
+        device (str or torch.device, optional): where the statistics live.
+            Defaults to ``"cpu"``.
 
     Examples:
         >>> import torch
@@ -50,7 +52,14 @@ class RunningNormalizer(nn.Module):
         tensor([5., 0.])
     """
 
-    def __init__(self, size: int, *, eps: float = 1e-2, clip: float = 5.0):
+    def __init__(
+        self,
+        size: int,
+        *,
+        eps: float = 1e-2,
+        clip: float = 5.0,
+        device: str | torch.device = "cpu",
+    ):
         super().__init__()
         if isinstance(size, bool) or not isinstance(size, int) or size < 1:
             raise ValueError(f"size must be a positive integer, got {size!r}.")
@@ -61,11 +70,11 @@ class RunningNormalizer(nn.Module):
         self.size = size
         self.eps = float(eps)
         self.clip = float(clip)
-        self.register_buffer("sum", torch.zeros(size, dtype=torch.float64))
-        self.register_buffer("sumsq", torch.zeros(size, dtype=torch.float64))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("mean", torch.zeros(size))
-        self.register_buffer("std", torch.ones(size))
+        self.register_buffer("sum", torch.zeros(size, dtype=torch.float64, device=device))
+        self.register_buffer("sumsq", torch.zeros(size, dtype=torch.float64, device=device))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64, device=device))
+        self.register_buffer("mean", torch.zeros(size, device=device))
+        self.register_buffer("std", torch.ones(size, device=device))
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
