@@ -70,8 +70,9 @@ def tagged_pool(n, steps, pool_size=1000, seed=1):
     return pool
 
 
-def loop_cost(actor_net, critic_net, pool, initial_goal, goal, distance):
+def loop_cost(actor_net, critic_net, pool, initial_goal, goal, distance, start_distance=None):
     """The cost of the paper, one target, trajectory and step at a time."""
+    start_distance = start_distance or distance
     data = pool.trajectories()
     ag, obs = data["achieved_goals"], data["initial_observation"]
     l_star = L / ((1 - GAMMA) * D_MAX)
@@ -87,7 +88,7 @@ def loop_cost(actor_net, critic_net, pool, initial_goal, goal, distance):
                     value = min(max(value, -1.0 / (1.0 - GAMMA)), 0.0)
                     terms.append(float(distance(goal[i], ag[j, t])) - value / l_star)
                 best = min(range(len(terms)), key=terms.__getitem__)
-                start = C * float(distance(initial_goal[i], ag[j, 0]))
+                start = C * float(start_distance(initial_goal[i], ag[j, 0]))
                 cost[i, j], step[i, j] = start + terms[best], best
     return cost, step
 
@@ -319,3 +320,20 @@ def test_state_dict_round_trip_with_weights_only(tmp_path):
     fresh.load_state_dict(torch.load(tmp_path / "proposer.pt", weights_only=True))
     initial, goal = targets(3)
     assert torch.equal(fresh.propose(initial, goal), proposer.propose(initial, goal))
+
+
+def test_goal_and_initial_state_distances_are_separate():
+    pool = tagged_pool(n=5, steps=4, pool_size=5)
+    actor_net, critic_net, proposer = make_proposer(pool, initial_state_distance=euclidean_distance)
+    initial, goal = targets(3)
+    proposer.propose(initial, goal)
+    expected, _ = loop_cost(
+        actor_net, critic_net, pool, initial, goal, tag_distance, euclidean_distance
+    )
+    torch.testing.assert_close(proposer.last_match["cost"], expected, rtol=1e-5, atol=1e-5)
+    one_distance, _ = loop_cost(actor_net, critic_net, pool, initial, goal, tag_distance)
+    assert not torch.allclose(expected, one_distance)  # the two placements differ here
+    *_, same = make_proposer(pool)
+    assert same.initial_state_distance is same.distance is tag_distance
+    with pytest.raises(ValueError, match="initial_state_distance must be callable or None"):
+        make_proposer(pool, initial_state_distance=3)

@@ -60,7 +60,7 @@ class HGGGoalProposer:
     trajectory ``j`` (achieved goals ``m(s_0^j..s_T^j)``, initial state ``s0^j``)
     the cost is (Eq. 9 with the value term of Sec. 3.2)::
 
-        cost(i, j) = c * d(m(s0^i), m(s0^j))
+        cost(i, j) = c * d0(m(s0^i), m(s0^j))
                      + min_t [ d(g*^i, m(s_t^j)) - V(s0^j, m(s_t^j)) / L* ]
 
     with ``V(s, g) = Q(s, pi(s, g), g)`` clipped to ``[-1 / (1 - gamma), 0]``
@@ -107,8 +107,13 @@ class HGGGoalProposer:
         goal_noise_dims (sequence of int, optional): goal coordinates that get
             the noise, e.g. ``(0, 1)`` for x and y on Fetch; ``None`` means all.
             Defaults to ``None``.
-        distance (callable, optional): broadcasting goal distance ``d``.
-            Defaults to :func:`~torchrl_hgg.distances.euclidean_distance`.
+        distance (callable, optional): broadcasting goal distance ``d`` of the
+            goal term ``d(g*^i, m(s_t^j))``. Defaults to
+            :func:`~torchrl_hgg.distances.euclidean_distance`.
+        initial_state_distance (callable, optional): the distance of the
+            initial-state term ``d(m(s0^i), m(s0^j))``. Appendix B.3 keeps it
+            Euclidean when an obstacle-aware ``distance`` replaces the goal
+            term. Defaults to ``None``: the same as ``distance``.
         noise_on_empty_pool (bool, optional): add the goal noise to the
             targets while the pool is empty, as the authors' code does.
             Defaults to ``False``.
@@ -158,6 +163,7 @@ class HGGGoalProposer:
         goal_noise_std: float = 0.0,
         goal_noise_dims: Sequence[int] | None = None,
         distance=euclidean_distance,
+        initial_state_distance=None,
         noise_on_empty_pool: bool = False,
         warn_unfed_after: int = 10,
         generator: torch.Generator | None = None,
@@ -185,6 +191,10 @@ class HGGGoalProposer:
             raise ValueError(f"pool must be a TrajectoryPool, got {type(pool).__name__}.")
         if not callable(distance):
             raise ValueError(f"distance must be callable, got {distance!r}.")
+        if initial_state_distance is not None and not callable(initial_state_distance):
+            raise ValueError(
+                f"initial_state_distance must be callable or None, got {initial_state_distance!r}."
+            )
         if not isinstance(noise_on_empty_pool, bool):
             raise ValueError(f"noise_on_empty_pool must be a bool, got {noise_on_empty_pool!r}.")
         self.actor = actor
@@ -197,6 +207,7 @@ class HGGGoalProposer:
         self.goal_noise_std = float(goal_noise_std)
         self.goal_noise_dims = goal_noise_dims
         self.distance = distance
+        self.initial_state_distance = initial_state_distance or distance
         self.noise_on_empty_pool = noise_on_empty_pool
         self.warn_unfed_after = check_positive_int("warn_unfed_after", warn_unfed_after)
         self._unfed_proposals = 0
@@ -253,7 +264,7 @@ class HGGGoalProposer:
         Returns:
             ``(cost, step)``, both ``[K, n]``.
         """
-        start_term = self.c * self.distance(
+        start_term = self.c * self.initial_state_distance(
             initial_achieved_goal[:, None], achieved_goals[None, :, 0]
         )
         goal_term = self.distance(desired_goal[:, None, None], achieved_goals[None])
