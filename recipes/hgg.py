@@ -173,6 +173,10 @@ def check_config(cfg: Config) -> None:
     check_device(cfg.device)
     if cfg.rollout_batch is None:
         cfg.rollout_batch = cfg.episodes
+    if cfg.schedule == "episode" and cfg.episodes < 2:
+        raise ValueError(
+            f"schedule=episode with episodes={cfg.episodes} is schedule=cycle: use that."
+        )
     if cfg.schedule == "episode" and cfg.rollout_batch != cfg.episodes:
         raise ValueError(
             f"schedule=episode rolls out the K={cfg.episodes} episodes one by one after one "

@@ -238,3 +238,59 @@ def test_env_that_replaces_terminal_observations_is_refused():
     )
     with pytest.raises(ValueError, match="autoreset_mode=SAME_STEP"):
         make_cycle("cycle", env=GymWrapper(vector))
+
+
+@pytest.mark.parametrize("schedule", ["cycle", "episode"])
+def test_horizon_shorter_than_the_time_limit_still_stores_whole_episodes(schedule):
+    # The point env's time limit is 20 steps; 10-step episodes end at the horizon.
+    pool = TrajectoryPool(pool_size=100, threshold=0.0)
+    proposer = HGGGoalProposer(
+        TensorDictModule(
+            lambda o, g: (g - o).clamp(-1, 1), ["observation", "desired_goal"], ["action"]
+        ),
+        TensorDictModule(
+            lambda o, g, a: torch.zeros(*o.shape[:-1], 1),
+            ["observation", "desired_goal", "action"],
+            ["state_action_value"],
+        ),
+        pool,
+        d_max=2.0,
+    )
+    env = TransformedEnv(
+        make_point_env(num_envs=4, seed=0), HGGTransform(proposer, point_reward_fn())
+    )
+    step = CountingStep()
+    buffer = TrajectoryReplayBuffer(
+        sampler=HERSampler(point_reward_fn()), capacity=100, batch_size=8
+    )
+    cycle = TrainingCycle(
+        env,
+        VersionedPolicy(step),
+        buffer,
+        step,
+        episodes=4,
+        horizon=10,
+        warmup_steps=0,
+        updates_per_episode=1,
+        schedule=schedule,
+    )
+    for _ in range(2):
+        cycle.run()
+    assert len(buffer) == 8 and buffer[:].batch_size == (8, 10)
+    assert bool(buffer[:]["next", "truncated"][:, -1].all())
+    # The env never said done: the transform offered nothing (the proposer warns about it).
+    assert pool.offered == 0
+
+
+def test_episode_schedule_needs_partial_steps_and_a_batch():
+    import gymnasium as gym
+    from torchrl.envs import GymWrapper
+
+    vector = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 4,
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+    )
+    with pytest.raises(ValueError, match="needs an env that honours TorchRL's partial steps"):
+        make_cycle("episode", env=GymWrapper(vector))
+    with pytest.raises(ValueError, match="give it a batched env"):
+        make_cycle("episode", episodes=1, env=make_point_env(seed=0))

@@ -158,6 +158,7 @@ def test_normalizer_data(tmp_path, override, count):
         ("normalizer_data=all", "Unknown normalizer_data 'all'; allowed: sampled, rollout"),
         ("schedule=batch", "Unknown schedule 'batch'; allowed: cycle, episode"),
         (("schedule=episode", "rollout_batch=1"), "rollout_batch=1 applies to schedule=cycle only"),
+        (("schedule=episode", "episodes=1"), "schedule=episode with episodes=1 is schedule=cycle"),
         ("resume=true", "no checkpoint"),
         ("+devices=cuda", "Unknown key\\(s\\) devices: the recipe has no such setting"),
         ("logger=neptune", "Unknown logger 'neptune'; allowed: , csv, tensorboard, wandb, mlflow"),

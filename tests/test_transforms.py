@@ -381,8 +381,9 @@ def test_pool_feeding_follows_partial_steps():
         assert len(pool) == steps_of_env + 1
     goals = pool.trajectories()["achieved_goals"]
     assert goals.shape == (2, 21, 2) and torch.equal(goals[:, 0], start)
-    # Each trajectory moved only while its own env stepped: 20 steps of 0.1 along (1, 1), clipped.
-    assert torch.allclose(goals[:, -1], (start + 2.0).clamp(max=1.0))
+    # Each trajectory moved only while its own env stepped: 0.1 along (1, 1) per step (before
+    # the box clips it), so env 1 did not drift while env 0 ran its episode.
+    assert torch.allclose(goals[:, 5], start + 0.5)
 
 
 def _self_resetting_vector_env():

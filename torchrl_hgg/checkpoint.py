@@ -16,7 +16,7 @@ FORMAT = 2
 
 
 class RandomState:
-    """The global random streams of torch, numpy and Python as one checkpoint component.
+    """The global random streams of torch (CPU and, once used, CUDA), numpy and Python, as one component.
 
     Its ``state_dict`` holds tensors, ints and tuples only (numpy's key array
     as a tensor), so it loads with ``torch.load(weights_only=True)``.
@@ -35,6 +35,8 @@ class RandomState:
             "torch": torch.get_rng_state(),
             "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), position, has_gauss, cached),
             "python": random.getstate(),
+            # The CUDA generators draw exploration noise and samples when the run is on a GPU.
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_initialized() else None,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -43,6 +45,8 @@ class RandomState:
         keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
         np.random.set_state((kind, keys.astype(np.uint32), position, has_gauss, cached))
         random.setstate(state["python"])
+        if state.get("cuda") is not None:
+            torch.cuda.set_rng_state_all(state["cuda"])
 
 
 class StateOf:

@@ -23,7 +23,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_hgg._validation import Choice, check_positive_int
-from torchrl_hgg.envs.make import check_terminal_observations
+from torchrl_hgg.envs.make import _innermost, check_terminal_observations, supports_partial_steps
 from torchrl_hgg.replay import TrajectoryReplayBuffer
 
 
@@ -169,6 +169,17 @@ class TrainingCycle:
             )
         check_terminal_observations(env)
         batch = env.batch_size.numel() if env.batch_size else 1
+        if self.schedule is Schedule.EPISODE and not env.batch_size:
+            raise ValueError(
+                "schedule='episode' steps one env of a batch at a time: give it a batched env "
+                "of K envs (with K=1 it is the same as schedule='cycle', use that)."
+            )
+        if self.schedule is Schedule.EPISODE and not supports_partial_steps(env):
+            raise ValueError(
+                "schedule='episode' needs an env that honours TorchRL's partial steps (a "
+                "'_step' mask): a batched torchrl_hgg.make_env / make_goal_env, a SerialEnv or "
+                f"a ParallelEnv; got {type(env).__name__} over {type(_innermost(env)).__name__}."
+            )
         if self.schedule is Schedule.EPISODE and batch != self.episodes:
             raise ValueError(
                 f"schedule='episode' resets all K={self.episodes} envs together: env must have "
@@ -229,7 +240,10 @@ class TrainingCycle:
             start = time.perf_counter()
             with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
                 rollout = self.env.rollout(
-                    self.horizon, self.policy if self.warm else None, break_when_any_done=False
+                    self.horizon,
+                    self.policy if self.warm else None,
+                    break_when_any_done=False,
+                    set_truncated=True,  # an episode ends at the horizon, whatever the env's limit
                 )
             rollout = rollout.reshape(-1, self.horizon)  # one env has no batch dimension
             self._timer["rollout"] += time.perf_counter() - start
@@ -285,11 +299,17 @@ class TrainingCycle:
                     state.set(key, full)
                 state.set("_step", stepping)
                 state = env.step(state)
-                del state["_step"]
+                state.pop("_step", None)
                 # Views are enough: every step writes new tensors, and stack copies.
                 steps.append(state[index])
                 state = env.step_mdp(state)
-        return torch.stack(steps).unsqueeze(0), state
+        episode = torch.stack(steps).unsqueeze(0)
+        # An episode ends at the horizon, whatever the env's time limit (as set_truncated).
+        for key in (("next", "truncated"), ("next", "done")):
+            flags = episode.get(key, None)
+            if flags is not None:
+                flags[:, -1] = True
+        return episode, state
 
     def _store(self, episodes: TensorDictBase) -> None:
         start = time.perf_counter()

@@ -24,8 +24,9 @@ class EpisodeAssembler:
       its last frame raises.
 
     Unfinished episodes wait (per trajectory id, else per env row) until the
-    batch that finishes them. Data without ``done_key`` is taken as whole
-    episodes of its last dimension. The assembled episodes are stacked as
+    batch that finishes them. Data without ``done_key``, or without any done
+    and without trajectory ids (``env.rollout(T)`` shorter than the env's time
+    limit), is taken as whole episodes of its last dimension. The assembled episodes are stacked as
     ``[E, T]``; they must all have the same length ``T`` (the tasks of this
     package never end early), and an episode of another length raises.
     Unfinished fragments are not part of any state dict: a checkpoint taken
@@ -71,9 +72,13 @@ class EpisodeAssembler:
         if done is None:
             return data if data.batch_dims == 2 else data.unsqueeze(0)
         done = done.reshape(*data.batch_size, -1).any(-1)
-        if not self._pending and bool(done[..., -1].all()) and not bool(done[..., :-1].any()):
-            return data if data.batch_dims == 2 else data.unsqueeze(0)
         ids = data.get(self.trajectory_key, None)
+        whole = bool(done[..., -1].all()) and not bool(done[..., :-1].any())
+        # A rollout shorter than the env's time limit has no done at all; a collector's
+        # batch (which carries trajectory ids) may not either, and waits for its end.
+        rollout = ids is None and not bool(done.any())
+        if not self._pending and (whole or rollout):
+            return data if data.batch_dims == 2 else data.unsqueeze(0)
         if data.batch_dims == 1 and ids is None and bool(done[:-1].any()):
             raise ValueError(
                 f"a flattened batch of {data.shape[0]} frames has episode ends inside it but no "

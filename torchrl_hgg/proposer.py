@@ -342,8 +342,9 @@ class HGGGoalProposer:
             warnings.warn(
                 f"HGGGoalProposer made {self._unfed_proposals} proposals from a pool that was "
                 "never offered a trajectory, so every exploration goal was the target itself "
-                "(plain HER). Feed the pool after each cycle: pool.add(rollout), as "
-                "torchrl_hgg.cycle.TrainingCycle does.",
+                "(plain HER). HGGTransform(feed_pool=True), the default, feeds it with every "
+                "episode that ends with done (roll out as many steps as the env's time limit); "
+                "with feed_pool=False, call pool.add(rollout) after each batch of episodes.",
                 stacklevel=3,
             )
 

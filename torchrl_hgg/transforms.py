@@ -97,8 +97,11 @@ class HGGTransform(Transform):
             recomputed if present. Defaults to ``"is_success"``.
         feed_pool (bool, optional): offer every finished episode (done) to the
             proposer's ``pool``, if it has one, as soon as it ends, so that the
-            next reset matches against it; with ``False`` the user feeds the
-            pool (``pool.add(rollout)``). Defaults to ``True``.
+            next reset matches against it; an episode cut short by a reset
+            before its done (a rollout shorter than the env's time limit) is
+            not offered: the pool keeps whole episodes of one length. With
+            ``False`` the user feeds the pool (``pool.add(rollout)``; not both,
+            or every trajectory enters twice). Defaults to ``True``.
         observation_key (NestedKey, optional): the observation whose first
             value in an episode the pool keeps. Defaults to ``"observation"``.
         done_key (NestedKey, optional): the end-of-episode flag inside
@@ -122,7 +125,8 @@ class HGGTransform(Transform):
         >>> rollout = env.rollout(20, actor, break_when_any_done=False)
         >>> bool((rollout["desired_goal"] == rollout["target_goal"]).all())  # empty pool: the targets
         True
-        >>> accepted = pool.add(rollout)
+        >>> len(pool)  # each episode was offered to the pool as it ended
+        4
         >>> td = env.reset()
         >>> bool((td["desired_goal"] == proposer.last_match["exploration_goal"]).all())
         True
@@ -254,7 +258,10 @@ class HGGTransform(Transform):
             self._episode_goals = grown
         self._episode_goals[index, self._episode_length[index]] = achieved[index]
         self._episode_length[index] += 1
-        finished = index[done[index]]
+        self._offer(index[done[index]])
+
+    def _offer(self, finished: torch.Tensor) -> None:
+        """Offers the recorded episodes of envs ``finished`` to the pool, in env order."""
         for length in torch.unique(self._episode_length[finished]).tolist():
             ended = finished[self._episode_length[finished] == length]
             self._pool.extend(

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import DoubleToFloat, EnvBase, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.libs.gym import GymWrapper, default_info_dict_reader
 
 
@@ -131,6 +132,29 @@ def make_goal_env(
     return env
 
 
+def _innermost(env):
+    while isinstance(env, TransformedEnv):
+        env = env.base_env
+    return env
+
+
+def supports_partial_steps(env) -> bool:
+    """Whether ``env`` steps only the envs of a ``"_step"`` mask (and leaves the others waiting).
+
+    True for TorchRL's batched envs (``SerialEnv``, ``ParallelEnv``) and for the
+    batched envs of :func:`make_goal_env`, under any transforms.
+
+    Examples:
+        >>> import torchrl_hgg.testing
+        >>> supports_partial_steps(make_goal_env("torchrl_hgg/PointGoal-v0", num_envs=2))
+        True
+    """
+    base = _innermost(env)
+    if isinstance(base, BatchedEnvBase):
+        return True
+    return isinstance(base, _GoalGymWrapper) and isinstance(base._env, _PartialSyncVectorEnv)
+
+
 def check_terminal_observations(env) -> None:
     """Raises if ``env`` steps a gymnasium vector env that zero-fills terminal observations.
 
@@ -154,9 +178,7 @@ def check_terminal_observations(env) -> None:
         ...
         ValueError: this env steps a gymnasium SyncVectorEnv with autoreset_mode=SAME_STEP, ...
     """
-    base = env
-    while isinstance(base, TransformedEnv):
-        base = base.base_env
+    base = _innermost(env)
     # Only a gymnasium wrapper holds a vector env (a batched env would forward the lookup).
     if not isinstance(base, GymWrapper):
         return
