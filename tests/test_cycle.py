@@ -228,16 +228,21 @@ def test_optimizer_step_contract():
         )
 
 
-def test_env_that_replaces_terminal_observations_is_refused():
+def wrapped_vector_env(autoreset_mode: str):
+    """Four point envs in a plain gymnasium SyncVectorEnv, wrapped by TorchRL's GymWrapper."""
     import gymnasium as gym
     from torchrl.envs import GymWrapper
 
     vector = gym.vector.SyncVectorEnv(
         [lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 4,
-        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+        autoreset_mode=gym.vector.AutoresetMode[autoreset_mode],
     )
+    return GymWrapper(vector)
+
+
+def test_env_that_replaces_terminal_observations_is_refused():
     with pytest.raises(ValueError, match="autoreset_mode=SAME_STEP"):
-        make_cycle("cycle", env=GymWrapper(vector))
+        make_cycle("cycle", env=wrapped_vector_env("SAME_STEP"))
 
 
 @pytest.mark.parametrize("schedule", ["cycle", "episode"])
@@ -283,14 +288,7 @@ def test_horizon_shorter_than_the_time_limit_still_stores_whole_episodes(schedul
 
 
 def test_episode_schedule_needs_partial_steps_and_a_batch():
-    import gymnasium as gym
-    from torchrl.envs import GymWrapper
-
-    vector = gym.vector.SyncVectorEnv(
-        [lambda: gym.make("torchrl_hgg/PointGoal-v0")] * 4,
-        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-    )
     with pytest.raises(ValueError, match="needs an env that honours TorchRL's partial steps"):
-        make_cycle("episode", env=GymWrapper(vector))
+        make_cycle("episode", env=wrapped_vector_env("DISABLED"))
     with pytest.raises(ValueError, match="give it a batched env"):
         make_cycle("episode", episodes=1, env=make_point_env(seed=0))
