@@ -18,7 +18,9 @@ from gymnasium_robotics.envs.fetch.pick_and_place import MujocoFetchPickAndPlace
 from gymnasium_robotics.envs.fetch.push import MujocoFetchPushEnv
 from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 from gymnasium_robotics.envs.fetch.slide import MujocoFetchSlideEnv
+from gymnasium_robotics.utils import rotations
 
+from torchrl_hgg.envs.joint_index import RobotJointIndex
 from torchrl_hgg.envs.regions import Region, Segment
 
 WALL_GEOM = "hgg_wall"
@@ -61,6 +63,15 @@ class Wall:
 
     def center(self) -> np.ndarray:
         return (np.asarray(self.start) + np.asarray(self.end)) / 2
+
+
+class _FetchObservationIndex:
+    """The site and joint ids a Fetch observation reads, for one compiled model."""
+
+    def __init__(self, model: mujoco.MjModel, *, has_object: bool):
+        self.joints = RobotJointIndex(model)
+        self.grip = model.site("robot0:grip").id
+        self.object = model.site("object0").id if has_object else None
 
 
 class TaskDistributionFetchMixin:
@@ -261,6 +272,54 @@ class TaskDistributionFetchMixin:
         self.initial_time = self.data.time
         self.initial_qpos = np.copy(self.data.qpos)
         self.initial_qvel = np.copy(self.data.qvel)
+
+    def _observation_index(self) -> _FetchObservationIndex:
+        # Built for the model the env simulates: a walled env replaces the
+        # simulator's model after the parent's set-up.
+        index = getattr(self, "_cached_observation_index", None)
+        if index is None or index.joints.model is not self.model:
+            index = _FetchObservationIndex(self.model, has_object=self.has_object)
+            self._cached_observation_index = index
+        return index
+
+    def _site_velocity(self, site: int, *, rotational: bool) -> np.ndarray:
+        jacobian = np.zeros((3, self.model.nv))
+        if rotational:
+            mujoco.mj_jacSite(self.model, self.data, None, jacobian, site)
+        else:
+            mujoco.mj_jacSite(self.model, self.data, jacobian, None, site)
+        return jacobian @ self.data.qvel
+
+    def generate_mujoco_observations(self):
+        """The simulator's observation parts, computed alike, with the ids looked up once."""
+        index = self._observation_index()
+        data = self.data
+        dt = self.n_substeps * self.model.opt.timestep
+        grip_pos = data.site_xpos[index.grip]
+        grip_velp = self._site_velocity(index.grip, rotational=False) * dt
+        robot_qpos, robot_qvel = index.joints.qpos(data), index.joints.qvel(data)
+        if self.has_object:
+            object_pos = data.site_xpos[index.object]
+            object_rot = rotations.mat2euler(data.site_xmat[index.object].reshape(3, 3))
+            object_velp = self._site_velocity(index.object, rotational=False) * dt
+            object_velr = self._site_velocity(index.object, rotational=True) * dt
+            object_rel_pos = object_pos - grip_pos
+            object_velp -= grip_velp
+        else:
+            object_pos = object_rot = object_velp = object_velr = object_rel_pos = np.zeros(0)
+        gripper_state = robot_qpos[-2:]
+        gripper_vel = robot_qvel[-2:] * dt
+        return (
+            grip_pos,
+            object_pos,
+            object_rel_pos,
+            gripper_state,
+            object_rot,
+            object_velp,
+            object_velr,
+            grip_velp,
+            gripper_vel,
+        )
 
     def _reset_sim(self):
         super()._reset_sim()

@@ -19,6 +19,8 @@ from gymnasium_robotics.envs.shadow_dexterous_hand.reach import (
 )
 from gymnasium_robotics.utils import rotations
 
+from torchrl_hgg.envs.joint_index import RobotJointIndex, joint_qvel_index
+
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 POSE_SIZE = 7  # object position (3) followed by its quaternion (4)
 
@@ -55,10 +57,26 @@ class RotationGoalMixin:
         )
 
     def _get_obs(self):
-        obs = super()._get_obs()
-        obs["achieved_goal"] = obs["achieved_goal"][3:].copy()
-        obs["desired_goal"] = obs["desired_goal"][3:].copy()
-        return obs
+        # The simulator's observation (robot joints, object velocity, object
+        # pose) read through index arrays built once, with the goals cut to
+        # the quaternion.
+        joints, object_qvel = self._observation_index()
+        pose = self.data.qpos[self._object_qpos_slice()]
+        observation = np.concatenate(
+            [joints.qpos(self.data), joints.qvel(self.data), self.data.qvel[object_qvel], pose]
+        )
+        return {
+            "observation": observation,
+            "achieved_goal": pose[3:].copy(),
+            "desired_goal": self.goal.ravel()[3:].copy(),
+        }
+
+    def _observation_index(self) -> tuple[RobotJointIndex, np.ndarray]:
+        index = getattr(self, "_cached_observation_index", None)
+        if index is None or index[0].model is not self.model:
+            index = (RobotJointIndex(self.model), joint_qvel_index(self.model, "object:joint"))
+            self._cached_observation_index = index
+        return index
 
     def _goal_distance(self, goal_a, goal_b):
         quat_a = np.asarray(goal_a)[..., -4:]
@@ -152,6 +170,22 @@ class HandReachTaskEnv(MujocoHandReachEnv):
         self.meeting_point = None
         super().__init__(**kwargs)
         EzPickle.__init__(self, meeting_offset=meeting_offset, **kwargs)
+
+    def _get_obs(self):
+        # The simulator's observation, with the robot joints read through
+        # index arrays built once.
+        joints = getattr(self, "_cached_joint_index", None)
+        if joints is None or joints.model is not self.model:
+            joints = self._cached_joint_index = RobotJointIndex(self.model)
+        achieved_goal = self._get_achieved_goal().ravel()
+        observation = np.concatenate(
+            [joints.qpos(self.data), joints.qvel(self.data), achieved_goal]
+        )
+        return {
+            "observation": observation,
+            "achieved_goal": achieved_goal.copy(),
+            "desired_goal": self.goal.copy(),
+        }
 
     @property
     def default_meeting_point(self) -> np.ndarray:
