@@ -228,8 +228,32 @@ def check_config(cfg: Config) -> None:
             f"method='curriculum' needs the oracle's fixed initial state (appendix B.4); "
             f"{cfg.task}-{cfg.distribution} draws its initial states: use distribution=curriculum."
         )
+    if cfg.distance == "graph" and not task_spec(cfg.task, cfg.distribution).moves_table_object:
+        raise ValueError(
+            f"distance='graph' is a grid over the table around its obstacles; {cfg.task} moves "
+            "no object over a table (use FetchPush, FetchPickAndPlace or FetchSlide, or "
+            "distance=euclidean)."
+        )
     if not 0 < cfg.curriculum_alpha < 0.5:
         raise ValueError(f"curriculum_alpha must lie in (0, 0.5), got {cfg.curriculum_alpha}.")
+    # The library's constructors check these too, but only once the envs are built.
+    for name, allowed, inside in (
+        ("seed", "[0, inf)", lambda x: x >= 0),
+        ("her_ratio", "[0, 1]", lambda x: 0 <= x <= 1),
+        ("gamma", "[0, 1)", lambda x: 0 <= x < 1),
+        ("polyak", "[0, 1)", lambda x: 0 <= x < 1),
+        ("actor_lr", "(0, inf)", lambda x: x > 0),
+        ("critic_lr", "(0, inf)", lambda x: x > 0),
+        ("action_l2", "[0, inf)", lambda x: x >= 0),
+        ("random_eps", "[0, 1]", lambda x: 0 <= x <= 1),
+        ("noise_eps", "[0, inf)", lambda x: x >= 0),
+        ("hgg_c", "[0, inf)", lambda x: x >= 0),
+        ("hgg_L", "(0, inf)", lambda x: x > 0),
+        ("pool_threshold", "[0, inf)", lambda x: x >= 0),
+        ("goal_noise", "[0, inf)", lambda x: x >= 0),
+    ):
+        if not inside(getattr(cfg, name)):
+            raise ValueError(f"{name} must lie in {allowed}, got {getattr(cfg, name)}.")
     if not cfg.graph_spacing > 0:
         raise ValueError(f"graph_spacing must be > 0, got {cfg.graph_spacing}.")
     check_device(cfg.device)

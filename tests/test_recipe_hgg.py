@@ -191,6 +191,12 @@ def test_normalizer_data(tmp_path, override, count):
             r"needs about [\d,]+ MB \(100000002 envs x 15 MB \+ replay storage [\d,]+ MB\)",
         ),
         ("eval_episodes=10000000", "MB available: lower episodes, eval_episodes or buffer_size"),
+        (("task=FetchReach", "distance=graph"), "FetchReach moves no object over a table"),
+        ("hgg_c=-1", r"hgg_c must lie in \[0, inf\), got -1"),
+        ("hgg_L=0", r"hgg_L must lie in \(0, inf\), got 0"),
+        ("gamma=1", r"gamma must lie in \[0, 1\), got 1"),
+        ("her_ratio=1.5", r"her_ratio must lie in \[0, 1\], got 1.5"),
+        ("seed=-3", r"seed must lie in \[0, inf\), got -3"),
     ],
 )
 def test_bad_config_stops_before_work(tmp_path, override, message):

@@ -52,6 +52,7 @@ TASKS = (
     "HandReach",
 )
 DISTRIBUTIONS = ("interval", "standard", "obstacle", "curriculum")
+TABLE_OBJECT_TASKS = ("FetchPush", "FetchPickAndPlace", "FetchSlide")
 
 _FETCH = "torchrl_hgg.envs.fetch:"
 _HAND = "torchrl_hgg.envs.hand:"
@@ -215,6 +216,15 @@ class TaskSpec:
         """Whether every episode starts from one state: the object's region is a single point."""
         region = self.kwargs.get("object_region")
         return isinstance(region, Segment) and region.start == region.end
+
+    @property
+    def moves_table_object(self) -> bool:
+        """Whether the task pushes, slides or carries an object over the table (Fetch, not Reach).
+
+        Such tasks have a table workspace, obstacles and an object size, which
+        the obstacle-aware goal distances read.
+        """
+        return self.task in TABLE_OBJECT_TASKS
 
     @property
     def env_id(self) -> str:
