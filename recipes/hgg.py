@@ -122,7 +122,10 @@ class Config:
     actor_lr: float = 1e-3  # Adam
     critic_lr: float = 1e-3  # Adam
     action_l2: float = 1.0  # penalty on the mean squared (pre-scale) action
-    update_implementation: str = "fused"  # fused | loss_module (same updates, fused is faster)
+    # How an update is computed (torchrl_hgg.optimizer_step.UpdateImplementation):
+    # manual (the backward written out) and fused give the same updates bit for bit,
+    # manual faster; loss_module (TorchRL's loss path) differs in Adam's rounding.
+    update_implementation: str = "manual"
 
     # --- network and exploration ---
     hidden_size: int = 256  # units per hidden layer of actor and critic (ReLU)
@@ -355,8 +358,9 @@ def check_config(cfg: Config) -> None:
             )
 
 
-# What a resumed run may change: its budget and its I/O. Every other key shapes what is
-# learnt and must be the checkpoint's.
+# What a resumed run may change: its budget, its I/O and how it computes (threads, device,
+# update path: the same numbers, up to rounding for threads and loss_module). Every other
+# key shapes what is learnt and must be the checkpoint's.
 RESUME_FREE = (
     "epochs",
     "cycles",
@@ -364,6 +368,7 @@ RESUME_FREE = (
     "resume",
     "checkpoint_every",
     "threads",
+    "update_implementation",
     "background_eval",
     "progress_bar",
     "plots",

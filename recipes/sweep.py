@@ -29,6 +29,7 @@ import argparse
 import csv
 import dataclasses
 import itertools
+import json
 import os
 import subprocess
 import sys
@@ -133,15 +134,24 @@ def run_once(run_dir: Path, command: list[str]) -> None:
         raise RuntimeError(f"{run_dir} exited with {returncode}: {' | '.join(tail)}")
 
 
-# Seconds per cycle of 50 episodes with one thread (benchmarks/README.md: FetchPush 19-21 s,
-# HandManipulateEggRotate about 30 s), for the dry run's estimate.
+# Seconds per cycle of 50 episodes with one thread, for the dry run's estimate: each
+# task's own measurement (benchmarks/run_resources.py, in benchmarks/results.json),
+# else the FetchPush and HandManipulateEggRotate figures of benchmarks/README.md.
 SECONDS_PER_CYCLE = {"Fetch": 21.0, "Hand": 30.0}
+RESULTS_FILE = Path(__file__).resolve().parents[1] / "benchmarks" / "results.json"
+
+
+def seconds_per_cycle(task: str) -> float:
+    try:
+        measured = json.loads(RESULTS_FILE.read_text())["run_resources"]["tasks"]
+        return float(measured[task]["seconds_per_cycle"])
+    except (OSError, ValueError, KeyError):
+        return SECONDS_PER_CYCLE["Hand" if task.startswith("Hand") else "Fetch"]
 
 
 def core_hours(command: list[str]) -> float:
     values = dict(o.split("=", 1) for o in command[2:] if "=" in o)
-    task = values.get("task", "FetchPush")
-    per_cycle = SECONDS_PER_CYCLE["Hand" if task.startswith("Hand") else "Fetch"]
+    per_cycle = seconds_per_cycle(values.get("task", "FetchPush"))
     cycles = int(values.get("epochs", 20)) * int(values.get("cycles", 20))
     episodes = int(values.get("episodes", 50))
     return cycles * per_cycle * episodes / 50 * int(values.get("threads", 1)) / 3600

@@ -107,6 +107,45 @@ def test_losses_and_grads_equal_forward_and_backward(clip_return):
         assert torch.equal(mine.grad, theirs.grad)
 
 
+@pytest.mark.parametrize("rows", [32, 24])
+@pytest.mark.parametrize("clip_return", [True, False])
+def test_manual_losses_and_grads_equal_losses_and_grads_bitwise(clip_return, rows):
+    # Bounds that are not centred, terminal rows, rewards past both return bounds, and
+    # a batch size that is not a power of two (1 / B rounds).
+    ac, loss = make_loss(action_l2=0.5, clip_return=clip_return)
+    ref_ac, ref_loss = make_loss(action_l2=0.5, clip_return=clip_return)
+    for net, ref in ((ac.actor, ref_ac.actor), (ac.critic, ref_ac.critic)):
+        with torch.no_grad():
+            for p, ref_p in zip(net.parameters(), ref.parameters(), strict=True):
+                ref_p.add_(0.1 * torch.randn_like(ref_p))
+                p.copy_(ref_p)
+    for normalizer in (ac.obs_normalizer, ref_ac.obs_normalizer):
+        normalizer.update(2 + torch.arange(150.0).reshape(50, 3).sin())
+    batch = varied_batch(3)[:rows]
+    expected = ref_loss.losses_and_grads(batch.clone())
+    got = loss.manual_losses_and_grads(batch.clone())
+    assert set(got.keys()) == set(expected.keys())
+    for key in expected.keys():
+        assert torch.equal(got[key], expected[key]), key
+    for mine, theirs in zip(
+        [*ac.actor.parameters(), *ac.critic.parameters()],
+        [*ref_ac.actor.parameters(), *ref_ac.critic.parameters()],
+        strict=True,
+    ):
+        assert torch.equal(mine.grad, theirs.grad)
+
+
+def test_manual_gradients_refuse_other_networks_and_losses():
+    ac, _ = make_loss()
+    with pytest.raises(ValueError, match="loss_function='l2', got 'smooth_l1'"):
+        HERDDPGLoss(ac.actor, ac.critic, loss_function="smooth_l1").manual_losses_and_grads(
+            varied_batch(0)
+        )
+    ac.critic.module.mlp[1] = torch.nn.Tanh()
+    with pytest.raises(ValueError, match="Linear layers with a ReLU between each two"):
+        HERDDPGLoss(ac.actor, ac.critic).manual_losses_and_grads(varied_batch(0))
+
+
 def test_direct_networks_hold_the_target_tensors():
     ac, loss = make_loss()
     nets = loss.direct_networks()

@@ -122,6 +122,22 @@ def test_background_evaluation_gives_the_same_run(tmp_path):
     assert saved[0]["components"]["eval_env"] == saved[1]["components"]["eval_env"]
 
 
+def test_manual_and_fused_updates_give_the_same_run(tmp_path):
+    common = ("cycles=3", "plots=false", "method=hgg")
+    fused = hgg.train(config(*common, "update_implementation=fused", f"out={tmp_path / 'a'}"))
+    manual = hgg.train(config(*common, "update_implementation=manual", f"out={tmp_path / 'b'}"))
+    a, b = rows(fused / "progress.csv"), rows(manual / "progress.csv")
+    assert len({r["loss_value"] for r in a}) == 3  # the runs train: the losses move
+    for key in PROGRESS_FIELDS:
+        if key not in ("cycle_time_s", "time_s"):
+            assert [r[key] for r in a] == [r[key] for r in b], key
+    nets = [
+        torch.load(run / "checkpoint.pt", weights_only=True)["components"]["loss_module"]
+        for run in (fused, manual)
+    ]
+    assert all(torch.equal(nets[0][key], nets[1][key]) for key in nets[0])
+
+
 def test_rollout_batches(tmp_path):
     cycle = ("plots=false", "schedule=cycle")  # rollout_batch splits a schedule=cycle cycle
     whole = hgg.train(config(*cycle, f"out={tmp_path / 'a'}"))

@@ -1,6 +1,7 @@
 """The sweep tool: which runs it plans, how it names them, and a tiny sweep end to end."""
 
 import csv
+import json
 import sys
 
 import pytest
@@ -78,8 +79,9 @@ def test_dry_run_prints_the_grid_and_its_cost(tmp_path, capsys):
          "--", "epochs=1", "cycles=40"]
     )  # fmt: skip
     out = capsys.readouterr().out
-    # 4 runs x 40 cycles x 21 s of one core each.
-    assert "4 runs to go, about 0.9 core-hours" in out
+    # 4 runs x 40 cycles of one core each, at the measured seconds per FetchPush cycle.
+    hours = 4 * 40 * sweep.seconds_per_cycle("FetchPush") / 3600
+    assert f"4 runs to go, about {hours:.1f} core-hours" in out
     assert not any(tmp_path.iterdir())
 
 
@@ -87,6 +89,17 @@ RAY_TINY = [
     "epochs=1", "cycles=3", "episodes=2", "eval_episodes=2", "warmup_steps=50",
     "updates_per_episode=1", "batch_size=8", "hidden_size=8", "plots=false", "checkpoint_every=1",
 ]  # fmt: skip
+
+
+def test_seconds_per_cycle_falls_back_without_a_measurement(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweep, "RESULTS_FILE", tmp_path / "missing.json")
+    assert sweep.seconds_per_cycle("FetchPush") == sweep.SECONDS_PER_CYCLE["Fetch"]
+    assert sweep.seconds_per_cycle("HandReach") == sweep.SECONDS_PER_CYCLE["Hand"]
+    (tmp_path / "results.json").write_text(
+        json.dumps({"run_resources": {"tasks": {"HandReach": {"seconds_per_cycle": 12.5}}}})
+    )
+    monkeypatch.setattr(sweep, "RESULTS_FILE", tmp_path / "results.json")
+    assert sweep.seconds_per_cycle("HandReach") == 12.5
 
 
 def test_a_failed_attempt_raises_with_the_end_of_its_log_and_the_next_one_resumes(tmp_path):

@@ -22,7 +22,7 @@ from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_hgg._validation import check_unit
-from torchrl_hgg.networks import actor_action
+from torchrl_hgg.networks import GoalConditionedActor, GoalConditionedCritic, actor_action
 
 
 def trainable_parameters(params: TensorDictBase) -> list[nn.Parameter]:
@@ -183,6 +183,7 @@ class HERDDPGLoss(DDPGLoss):
         self.register_buffer("action_scale", scale)
         self._share_target_buffers()
         self._direct = None
+        self._manual = None
 
     def _share_target_buffers(self) -> None:
         for name in ("actor_network", "value_network"):
@@ -351,3 +352,191 @@ class HERDDPGLoss(DDPGLoss):
             },
             batch_size=[],
         )
+
+    def manual_losses_and_grads(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """:meth:`losses_and_grads` with the backward written out: the same numbers, bit for bit.
+
+        For the networks of :func:`~torchrl_hgg.networks.make_actor_critic`
+        (normalised inputs, ReLU MLPs, a scaled tanh actor): the observation
+        and goals are normalised once for all five network calls, and the
+        gradients are the matrix products and element-wise steps autograd
+        would run, in its order and with its kernels, without building a
+        graph. Gradients are *set* as the parameters' ``grad``.
+
+        Raises:
+            ValueError: on the first call, for networks of another structure.
+        """
+        calls = self._direct_calls()
+        manual = self._manual_calls()
+        get = tensordict.get
+        loc, scale = self.action_loc, self.action_scale
+        obs_norm, goal_norm = manual.obs_normalizer, manual.goal_normalizer
+        with torch.no_grad():
+            next_obs, next_goal = (get(key) for key in calls.next_actor_keys)
+            next_inputs = torch.cat([obs_norm(next_obs), goal_norm(next_goal)], -1)
+            next_action = loc + scale * torch.tanh(
+                manual.target_actor.forward(next_inputs, False)[0]
+            )
+            next_value = manual.target_critic.forward(
+                torch.cat([next_inputs, (next_action - loc) / scale], -1), False
+            )[0]
+            done = get(calls.done_key)
+            target_value = td0_return_estimate(
+                gamma=self.value_estimator.gamma,
+                next_state_value=next_value,
+                reward=get(calls.reward_key),
+                terminated=get(calls.terminated_key, done),
+            ).squeeze(-1)
+            target_value = self._clip_target(target_value)
+
+            obs, goal = (get(key) for key in calls.actor_keys)
+            inputs = torch.cat([obs_norm(obs), goal_norm(goal)], -1)
+            action = get(calls.critic_keys[calls.action_index])
+            pre_tanh, actor_inputs = manual.actor.forward(inputs, True)
+            tanh = torch.tanh(pre_tanh)
+            policy_action = loc + scale * tanh
+            policy_pre_scale = (policy_action - loc) / scale
+            # The critic on the batch's actions and on the policy's, as one pass of 2B rows.
+            batch_size = inputs.shape[0]
+            values, critic_inputs = manual.critic.forward(
+                torch.cat(
+                    [
+                        torch.cat([inputs, (action - loc) / scale], -1),
+                        torch.cat([inputs, policy_pre_scale], -1),
+                    ]
+                ),
+                True,
+            )
+            pred_value, policy_value = values[:batch_size].squeeze(-1), values[batch_size:]
+            error = pred_value - target_value
+            loss_value = error.square().mean()
+            action_penalty = policy_pre_scale.square().mean()
+            loss_actor = (-policy_value.squeeze(-1)).mean() + self.action_l2 * action_penalty
+
+            # d loss_value / d pred_value as mse_loss's backward: 2 (x - y) times d mean;
+            # d loss_actor / d policy_value: -1 / B. The critic's gradient comes from
+            # the value rows alone, the policy rows go on to the action.
+            size = torch.ones((), dtype=error.dtype) / error.numel()
+            grad_values = torch.cat(
+                [
+                    (2 * error * size).unsqueeze(-1),
+                    (-(torch.ones(()) / batch_size)).expand_as(policy_value),
+                ]
+            )
+            critic_grads, grad_critic_inputs = manual.critic.backward(
+                grad_values, critic_inputs, rows=slice(0, batch_size), input_grad=True
+            )
+            grad_policy_inputs = grad_critic_inputs[batch_size:]
+            grad_pre_scale = grad_policy_inputs[:, inputs.shape[-1] :] / scale
+            penalty_size = (torch.ones(()) * self.action_l2) / policy_pre_scale.numel()
+            grad_penalty = penalty_size * (2 * policy_pre_scale) / scale
+            grad_tanh = (grad_pre_scale + grad_penalty) * scale
+            grad_pre_tanh = torch.ops.aten.tanh_backward(grad_tanh, tanh)
+            actor_grads, _ = manual.actor.backward(
+                grad_pre_tanh, actor_inputs, rows=slice(None), input_grad=False
+            )
+        for layers, grads in ((manual.critic, critic_grads), (manual.actor, actor_grads)):
+            for weight, bias, (grad_weight, grad_bias) in zip(
+                layers.weights, layers.biases, grads, strict=True
+            ):
+                weight.grad, bias.grad = grad_weight, grad_bias
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_value": loss_value,
+                "pred_value": pred_value.mean(),
+                "target_value": target_value,
+                "action_penalty": action_penalty,
+            },
+            batch_size=[],
+        )
+
+    def _manual_calls(self) -> _ManualCalls:
+        if self._manual is None:
+            nets = self._direct_calls().networks
+            for name, net, kind in (
+                ("actor", nets.actor, GoalConditionedActor),
+                ("critic", nets.critic, GoalConditionedCritic),
+            ):
+                if not isinstance(net, kind):
+                    raise ValueError(
+                        f"manual gradients need the {name} of make_actor_critic (a "
+                        f"{kind.__name__}), got {type(net).__name__}; use implementation='fused'."
+                    )
+            if self.loss_function != "l2":
+                raise ValueError(
+                    f"manual gradients are written for loss_function='l2', got "
+                    f"{self.loss_function!r}; use implementation='fused'."
+                )
+            self._manual = _ManualCalls(
+                actor=_MLPLayers.of(nets.actor.mlp, "actor"),
+                critic=_MLPLayers.of(nets.critic.mlp, "critic"),
+                target_actor=_MLPLayers.of(nets.target_actor.mlp, "target actor"),
+                target_critic=_MLPLayers.of(nets.target_critic.mlp, "target critic"),
+                obs_normalizer=nets.actor.obs_normalizer,
+                goal_normalizer=nets.actor.goal_normalizer,
+            )
+        return self._manual
+
+
+class _MLPLayers(NamedTuple):
+    """The (weight, bias) pairs of a ReLU MLP, in order."""
+
+    weights: list
+    biases: list
+
+    @classmethod
+    def of(cls, mlp: nn.Module, name: str) -> _MLPLayers:
+        modules = list(mlp.children()) if isinstance(mlp, nn.Sequential) else []
+        linear = modules[0::2]
+        between = modules[1::2]
+        if (
+            not modules
+            or len(modules) % 2 == 0
+            or not all(type(m) is nn.Linear for m in linear)
+            or not all(type(m) is nn.ReLU for m in between)
+        ):
+            raise ValueError(
+                f"manual gradients need the {name}'s mlp to be Linear layers with a ReLU "
+                f"between each two, got {mlp!r}; use implementation='fused'."
+            )
+        return cls([m.weight for m in linear], [m.bias for m in linear])
+
+    def forward(self, x: torch.Tensor, keep: bool) -> tuple[torch.Tensor, list]:
+        """The output, and (with ``keep``) each layer's input, as the backward reads them."""
+        inputs = []
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if keep:
+                inputs.append(x)
+            x = torch.addmm(bias, x, weight.t())
+            if i < last:
+                x = torch.relu(x)
+        return x, inputs
+
+    def backward(self, grad: torch.Tensor, inputs: list, *, rows: slice | None, input_grad: bool):
+        """Gradients of the layers (from ``rows`` of the batch; none if ``rows`` is None) and,
+        with ``input_grad``, of the first layer's input."""
+        grads = [None] * len(self.weights)
+        for i in range(len(self.weights) - 1, -1, -1):
+            if rows is not None:
+                part, seen = grad[rows], inputs[i][rows]
+                # As autograd computes them: mat1.t() @ grad, transposed; grad summed over rows.
+                grads[i] = (torch.mm(part.t(), seen), part.sum(0))
+            if i > 0 or input_grad:
+                grad = torch.mm(grad, self.weights[i])
+            if i > 0:
+                grad = torch.ops.aten.threshold_backward(grad, inputs[i], 0)
+        return grads, grad
+
+
+@dataclass(frozen=True)
+class _ManualCalls:
+    """What :meth:`HERDDPGLoss.manual_losses_and_grads` reads besides :class:`_DirectCalls`."""
+
+    actor: _MLPLayers
+    critic: _MLPLayers
+    target_actor: _MLPLayers
+    target_critic: _MLPLayers
+    obs_normalizer: nn.Module
+    goal_normalizer: nn.Module

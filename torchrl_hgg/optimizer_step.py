@@ -33,17 +33,25 @@ class UpdateImplementation(Choice):
     a difference of order ``1e-7`` per step, which a long run amplifies as it
     would any rounding change (another thread count or BLAS build).
 
+    ``"manual"``: :meth:`HERDDPGLoss.manual_losses_and_grads
+    <torchrl_hgg.loss.HERDDPGLoss.manual_losses_and_grads>` (the same losses
+    and gradients as ``"fused"``, bit for bit, from the backward written out:
+    the inputs normalised once, the critic's two passes as one, no autograd
+    graph) and Adam's fused kernel: updates identical to ``"fused"``. Only for
+    the networks of :func:`~torchrl_hgg.networks.make_actor_critic`.
+
     Examples:
         >>> UpdateImplementation("fused")
         <UpdateImplementation.FUSED: 'fused'>
         >>> UpdateImplementation.parse("compiled", "implementation")
         Traceback (most recent call last):
         ...
-        ValueError: Unknown implementation 'compiled'; allowed: 'loss_module', 'fused'.
+        ValueError: Unknown implementation 'compiled'; allowed: 'loss_module', 'fused', 'manual'.
     """
 
     LOSS_MODULE = "loss_module"
     FUSED = "fused"
+    MANUAL = "manual"
 
 
 class DDPGOptimizerStep:
@@ -135,7 +143,7 @@ class DDPGOptimizerStep:
         polyak = check_unit("polyak", polyak, closed_right=False)
         actor_lr = check_positive("actor_lr", actor_lr)
         critic_lr = check_positive("critic_lr", critic_lr)
-        fused = self.implementation is UpdateImplementation.FUSED
+        fused = self.implementation is not UpdateImplementation.LOSS_MODULE
         actor_params = trainable_parameters(loss_module.actor_network_params)
         critic_params = trainable_parameters(loss_module.value_network_params)
         self.actor_optimizer = torch.optim.Adam(actor_params, lr=actor_lr, fused=fused)
@@ -144,11 +152,13 @@ class DDPGOptimizerStep:
         if fused:
             if not isinstance(loss_module, HERDDPGLoss):
                 raise ValueError(
-                    "implementation='fused' computes the HERDDPGLoss losses, got a "
-                    f"{type(loss_module)}; use implementation='loss_module'."
+                    f"implementation='{self.implementation.value}' computes the HERDDPGLoss "
+                    f"losses, got a {type(loss_module)}; use implementation='loss_module'."
                 )
             # Built now, so that networks the direct calls cannot serve fail here.
             loss_module.direct_networks()
+            if self.implementation is UpdateImplementation.MANUAL:
+                loss_module._manual_calls()
 
     def update_normalizers(self, transitions: TensorDictBase) -> None:
         """Adds the observations and (relabelled) goals of ``transitions`` to the statistics."""
@@ -164,7 +174,9 @@ class DDPGOptimizerStep:
         """
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        if self.implementation is UpdateImplementation.FUSED:
+        if self.implementation is UpdateImplementation.MANUAL:
+            losses = self.loss_module.manual_losses_and_grads(batch)
+        elif self.implementation is UpdateImplementation.FUSED:
             losses = self.loss_module.losses_and_grads(batch)
         else:
             losses = self.loss_module(batch)
@@ -206,7 +218,7 @@ class DDPGOptimizerStep:
             >>> step.actor_optimizer.param_groups[0]["fused"]
             True
         """
-        fused = self.implementation is UpdateImplementation.FUSED
+        fused = self.implementation is not UpdateImplementation.LOSS_MODULE
         for name in ("actor_optimizer", "critic_optimizer"):
             optimizer = getattr(self, name)
             optimizer.load_state_dict(state_dict[name])
