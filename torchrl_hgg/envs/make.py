@@ -42,9 +42,8 @@ class _PartialSyncVectorEnv(gym.vector.SyncVectorEnv):
             ) = self.envs[i].step(actions[i])
             infos = self._add_info(infos, info, i)
             self._autoreset_envs[i] = self._terminations[i] or self._truncations[i]
-        self._observations = gym.vector.utils.concatenate(
-            self.single_observation_space, self._env_obs, self._observations
-        )
+            # Only the stepped rows change: rewriting them is the concatenation of all.
+            _write_row(self._observations, i, self._env_obs[i])
         return (
             copy.deepcopy(self._observations) if self.copy else self._observations,
             np.copy(self._rewards),
@@ -52,6 +51,15 @@ class _PartialSyncVectorEnv(gym.vector.SyncVectorEnv):
             np.copy(self._truncations),
             infos,
         )
+
+
+def _write_row(batched, index: int, value) -> None:
+    """Writes one env's observation into row ``index`` of the batched (dict) observation."""
+    if isinstance(batched, dict):
+        for key, part in batched.items():
+            _write_row(part, index, value[key])
+    else:
+        batched[index] = value
 
 
 class _GoalGymWrapper(GymWrapper):
