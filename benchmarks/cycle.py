@@ -16,8 +16,10 @@ from the inside by its phase timers:
 
 Configurations: ``schedule=cycle`` (the K episodes rolled out together, then
 the updates) and ``schedule=episode`` (the authors': one reset of all K, then
-each episode followed by its updates), each for HGG+EBP and HER, and
-HGG+EBP with the ``loss_module`` update path (the fused one is the default).
+each episode followed by its updates), each for HGG+EBP and HER, with the
+recipe's default update path (``manual``), and HGG+EBP with the
+``loss_module`` path (``schedule=cycle``) and the ``fused`` one
+(``schedule=episode``).
 The configurations run in turn for each cycle index, so that a load that
 changes during the run affects all of them alike.
 
@@ -60,6 +62,9 @@ CONFIGS = {
     "her episode": dict(method="her", prioritization="none", schedule="episode"),
     "hgg+ebp cycle loss_module": dict(
         method="hgg", prioritization="energy", schedule="cycle", update_implementation="loss_module"
+    ),
+    "hgg+ebp episode fused": dict(
+        method="hgg", prioritization="energy", schedule="episode", update_implementation="fused"
     ),
 }
 PHASES = (
@@ -152,10 +157,14 @@ def main():
         "her episode / cycle": figures["her episode"]["total"] / figures["her cycle"]["total"],
         "rollout hgg+ebp episode / cycle": figures["hgg+ebp episode"]["rollout"]
         / figures["hgg+ebp cycle"]["rollout"],
-        "updates loss_module / fused": figures["hgg+ebp cycle loss_module"]["updates"]
+        "updates loss_module / manual": figures["hgg+ebp cycle loss_module"]["updates"]
         / figures["hgg+ebp cycle"]["updates"],
-        "cycle loss_module / fused": figures["hgg+ebp cycle loss_module"]["total"]
+        "cycle loss_module / manual": figures["hgg+ebp cycle loss_module"]["total"]
         / figures["hgg+ebp cycle"]["total"],
+        "updates fused / manual (episode)": figures["hgg+ebp episode fused"]["updates"]
+        / figures["hgg+ebp episode"]["updates"],
+        "cycle fused / manual (episode)": figures["hgg+ebp episode fused"]["total"]
+        / figures["hgg+ebp episode"]["total"],
     }
     for name, ratio in ratios.items():
         print(f"  {name}: {ratio:.2f}x")
