@@ -117,31 +117,44 @@ def test_a_failed_attempt_raises_with_the_end_of_its_log_and_the_next_one_resume
     assert len(attempts) == 2 and "resume=true" not in attempts[0] and "resume=true" in attempts[1]
 
 
-def test_ray_engine_runs_a_tiny_grid(tmp_path):
+# Runs the recipe; the first attempt of her-s1 is killed once its first checkpoint is on disk.
+KILL_ONCE = """
+import pathlib, subprocess, sys, time
+args = sys.argv[1:]
+out = pathlib.Path(next(a.split("=", 1)[1] for a in args if a.startswith("out=")))
+command = [sys.executable, {recipe!r}, *args]
+marker = out / "killed-once"
+if out.name != "her-s1" or marker.exists():
+    sys.exit(subprocess.run(command).returncode)
+child = subprocess.Popen(command)
+while not (out / "checkpoint.pt").exists() and child.poll() is None:
+    time.sleep(0.05)
+child.kill()
+child.wait()
+marker.touch()
+sys.exit(9)
+"""
+
+
+def test_ray_engine_runs_a_tiny_grid_and_resumes_a_killed_run(tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="the sweep extra (.[sweep]) provides Ray")
+    wrapper = tmp_path / "kill_once.py"
+    wrapper.write_text(KILL_ONCE.format(recipe=str(sweep.RECIPE)))
+    monkeypatch.setattr(sweep, "RECIPE", wrapper)
+    root = tmp_path / "grid"
     sweep.main(
-        ["--root", str(tmp_path), "--engine", "ray", "--methods", "hgg", "her", "--seeds", "0",
-         "1", "--", *RAY_TINY]
+        ["--root", str(root), "--engine", "ray", "--retries", "1", "--methods", "hgg", "her",
+         "--seeds", "0", "1", "--", *RAY_TINY]
     )  # fmt: skip
     for name in ("hgg-s0", "her-s0", "hgg-s1", "her-s1"):
-        assert sweep.finished_cycles(tmp_path / name) == 3, name
-
-
-def test_ray_engine_retries_a_failed_run_which_then_resumes(tmp_path):
-    pytest.importorskip("ray", reason="the sweep extra (.[sweep]) provides Ray")
-    run_dir = tmp_path / "flaky-s0"
-    # The first attempt leaves a checkpoint and dies; the second finds it and succeeds.
-    script = tmp_path / "flaky.py"
-    script.write_text(
-        "import pathlib, sys\n"
-        "marker = pathlib.Path(sys.argv[1]) / 'checkpoint.pt'\n"
-        "if not marker.exists():\n"
-        "    marker.touch()\n"
-        "    sys.exit(9)\n"
-        "sys.exit(0 if sys.argv[-1] == 'resume=true' else 7)\n"
-    )
-    failed = sweep.run_on_ray([(run_dir, [sys.executable, str(script), str(run_dir)])], None, 1, 1)
-    assert failed == []
-    log = (run_dir / "train.log").read_text().splitlines()
-    attempts = [line for line in log if line.startswith("sweep:")]
+        assert sweep.finished_cycles(root / name) == 3, name
+    killed = root / "her-s1"
+    assert (killed / "killed-once").exists()
+    attempts = [
+        line
+        for line in (killed / "train.log").read_text().splitlines()
+        if line.startswith("sweep:")
+    ]
     assert len(attempts) == 2 and attempts[1].endswith("resume=true")
+    with open(killed / "progress.csv") as f:
+        assert [row["cycle"] for row in csv.DictReader(f)] == ["0", "1", "2"]
