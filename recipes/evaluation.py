@@ -105,6 +105,8 @@ class Evaluator:
         if self._pending is not None:
             raise RuntimeError("submit() called again before result().")
         if self.background:
+            # A checkpoint taken while this evaluation runs records where it started.
+            self._states_before = self.rng_states()
             state = {k: v.detach().cpu().clone() for k, v in self.actor.state_dict().items()}
             self._conn.send(("evaluate", state))
             self._pending = True
@@ -119,8 +121,12 @@ class Evaluator:
         return self._receive() if self.background else pending
 
     def rng_states(self) -> list[dict]:
+        """The evaluation envs' random states; while a background evaluation runs, the
+        states it started from (evaluating the same actor from them gives its result)."""
         if not self.background:
             return env_rng_states(self.eval_env)
+        if self._pending is not None:
+            return self._states_before
         self._conn.send(("get_rng", None))
         return self._receive()
 

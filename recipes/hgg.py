@@ -422,6 +422,7 @@ def train(cfg: Config) -> Path:
         start_cycle=start,
         elapsed=counters["elapsed"],
         on_row=lambda row: log_row(row, bar, logger),
+        pending_row=counters.get("pending_row"),
     )
 
     try:  # the evaluation worker must not outlive a run that fails
@@ -455,13 +456,18 @@ def train(cfg: Config) -> Path:
             }
 
             # Evaluate (in place, or in the worker while the next cycle trains) and checkpoint
-            save = (cycle_index + 1) % cfg.checkpoint_every == 0 or cycle_index + 1 == total_cycles
+            # (with the row its evaluation has not returned yet: the run does not wait).
+            last = cycle_index + 1 == total_cycles
+            save = (cycle_index + 1) % cfg.checkpoint_every == 0 or last
             progress.record(
-                row, goals, targets, wait=save or not cfg.background_eval, started=started
+                row, goals, targets, wait=last or not cfg.background_eval, started=started
             )
             if save:
                 checkpoint.save(
-                    cycle_index=cycle_index + 1, env_steps=env_steps, elapsed=progress.elapsed
+                    cycle_index=cycle_index + 1,
+                    env_steps=env_steps,
+                    elapsed=progress.elapsed,
+                    pending_row=progress.pending_row,
                 )
                 counters["cycle_index"] = cycle_index + 1
     finally:

@@ -33,8 +33,10 @@ class ProgressLog:
     The test episodes of a cycle may run in the evaluator's worker while the
     next cycle trains: :meth:`record` then keeps the row and writes it when the
     next cycle's row comes (its evaluation is back by then), unless told to
-    wait, as a cycle that writes a checkpoint must (the checkpoint then holds
-    every row).
+    wait, as the last cycle must. A checkpoint taken while a row waits holds
+    :attr:`pending_row` (and the evaluator's random states from before that
+    evaluation): a run resumed from it evaluates the row's actor again, which
+    the resumed networks are, and writes the same figures.
 
     Args:
         out (Path): the run directory.
@@ -47,20 +49,43 @@ class ProgressLog:
             a run from cycle 0 starts with empty files.
         elapsed (float): seconds of training before ``start_cycle``.
         on_row (callable, optional): called with every written row.
+        pending_row (dict, optional): the checkpoint's :attr:`pending_row`, the
+            row of cycle ``start_cycle - 1`` still waiting for its test figures.
     """
 
-    def __init__(self, out: Path, evaluator, *, start_cycle: int, elapsed: float, on_row=None):
+    def __init__(
+        self,
+        out: Path,
+        evaluator,
+        *,
+        start_cycle: int,
+        elapsed: float,
+        on_row=None,
+        pending_row: dict | None = None,
+    ):
         self.progress_path = out / "progress.csv"
         self.proposals_path = out / "proposals.csv"
         self.evaluator = evaluator
         self.elapsed = elapsed
         self.on_row = on_row
         self._pending: dict | None = None
-        for path in (self.progress_path, self.proposals_path):
+        written = start_cycle - 1 if pending_row is not None else start_cycle
+        for path, first_dropped in (
+            (self.progress_path, written),
+            (self.proposals_path, start_cycle),
+        ):
             if start_cycle == 0:
                 path.unlink(missing_ok=True)
             else:
-                _truncate_csv(path, lambda row: int(row["cycle"]) < start_cycle)
+                _truncate_csv(path, lambda row, end=first_dropped: int(row["cycle"]) < end)
+        if pending_row is not None:
+            self.evaluator.submit()
+            self._pending = dict(pending_row)
+
+    @property
+    def pending_row(self) -> dict | None:
+        """The row waiting for its test figures (``None`` when every row is written)."""
+        return None if self._pending is None else dict(self._pending)
 
     def record(
         self, row: dict, goals: torch.Tensor, targets: torch.Tensor, *, wait: bool, started: float

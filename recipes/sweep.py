@@ -131,7 +131,10 @@ def run_once(run_dir: Path, command: list[str]) -> None:
         returncode = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT).returncode
     if returncode != 0:
         tail = (run_dir / "train.log").read_text().splitlines()[-3:]
-        raise RuntimeError(f"{run_dir} exited with {returncode}: {' | '.join(tail)}")
+        raise RuntimeError(
+            f"{run_dir} exited with {returncode} (settings: {' '.join(command[2:])}): "
+            f"{' | '.join(tail)}"
+        )
 
 
 # Seconds per cycle of 50 episodes with one thread, for the dry run's estimate: each

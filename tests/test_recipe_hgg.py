@@ -106,8 +106,8 @@ def test_resume_continues_exactly(tmp_path, schedule):
 
 
 def test_background_evaluation_gives_the_same_run(tmp_path):
-    # checkpoint_every=2 over 3 cycles: cycle 0 is evaluated while cycle 1 trains,
-    # cycles 1 and 2 wait for theirs (a checkpoint, the end).
+    # checkpoint_every=2 over 3 cycles: cycles 0 and 1 are evaluated while the next
+    # cycle trains (cycle 1's checkpoint holds its row pending), cycle 2 waits (the end).
     common = ("cycles=3", "checkpoint_every=2", "plots=false", "method=hgg")
     in_place = hgg.train(config(*common, f"out={tmp_path / 'a'}"))
     worker = hgg.train(config(*common, f"out={tmp_path / 'b'}", "background_eval=true"))
@@ -136,6 +136,35 @@ def test_manual_and_fused_updates_give_the_same_run(tmp_path):
         for run in (fused, manual)
     ]
     assert all(torch.equal(nets[0][key], nets[1][key]) for key in nets[0])
+
+
+def test_a_checkpoint_with_a_pending_evaluation_resumes_to_the_same_run(tmp_path, monkeypatch):
+    common = ("cycles=4", "checkpoint_every=2", "plots=false", "method=hgg")
+    straight = hgg.train(config(*common, f"out={tmp_path / 'a'}"))
+    original, calls = TrainingCycle.run, []
+
+    def crash_in_cycle_3(self):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt  # as a kill: the run stops where it is
+        return original(self)
+
+    monkeypatch.setattr(TrainingCycle, "run", crash_in_cycle_3)
+    run = tmp_path / "b"
+    with pytest.raises(KeyboardInterrupt):
+        hgg.train(config(*common, f"out={run}", "background_eval=true"))
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    # The checkpoint after cycle 1 did not wait for cycle 1's test episodes.
+    assert state["counters"]["pending_row"]["cycle"] == 1
+    assert "test_success" not in state["counters"]["pending_row"]
+    monkeypatch.setattr(TrainingCycle, "run", original)
+    hgg.train(config(*common, f"out={run}", "background_eval=true", "resume=true"))
+    a, b = rows(straight / "progress.csv"), rows(run / "progress.csv")
+    assert [r["cycle"] for r in b] == ["0", "1", "2", "3"]
+    for key in PROGRESS_FIELDS:
+        if key not in ("cycle_time_s", "time_s"):
+            assert [r[key] for r in a] == [r[key] for r in b], key
+    assert rows(straight / "proposals.csv") == rows(run / "proposals.csv")
 
 
 def test_rollout_batches(tmp_path):

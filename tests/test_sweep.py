@@ -105,7 +105,7 @@ def test_seconds_per_cycle_falls_back_without_a_measurement(tmp_path, monkeypatc
 def test_a_failed_attempt_raises_with_the_end_of_its_log_and_the_next_one_resumes(tmp_path):
     run_dir = tmp_path / "her-s0"
     failing = [sys.executable, "-c", "import sys; print('simulator exploded'); sys.exit(3)"]
-    with pytest.raises(RuntimeError, match="exited with 3: .*simulator exploded"):
+    with pytest.raises(RuntimeError, match=r"exited with 3 \(settings: .*\): .*simulator exploded"):
         sweep.run_once(run_dir, failing)
     (run_dir / "checkpoint.pt").touch()  # what the attempt left behind
     sweep.run_once(run_dir, [sys.executable, "-c", "import sys; sys.exit(0)"])
