@@ -4,6 +4,7 @@ Usage::
 
     python recipes/plot.py curves RUN_DIR [RUN_DIR ...] --out success.png
     python recipes/plot.py goals RUN_DIR --out goals.png
+    python recipes/plot.py goal-distance RUN_DIR [RUN_DIR ...] --out goal_distance.png
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --at 500 1000 1500 2000
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --label-keys normalizer_data
     python recipes/plot.py reach RUN_DIR [RUN_DIR ...] --threshold 0.5
@@ -13,8 +14,11 @@ Usage::
 prioritisation is on, and ``key=value`` for each of ``--label-keys``) and draws the median test success over seeds with the
 band holding the middle 60% of seeds (20th-80th percentile, appendix B.2).
 ``goals`` draws the proposed exploration goals on the table plane coloured by
-training time, with the targets (appendix D.1, Fig. 9a/b), and the mean
-distance between proposed and target goals over training (Fig. 9c).
+training time, with the targets and any wall, and a side view of their height
+when goals leave the table (appendix D.1, Fig. 9a/b), and the mean distance
+between proposed and target goals over training. ``goal-distance`` draws that
+distance for several runs, median and band over seeds per method, in the
+task's own measure: the rotation angle for the Hand rotate tasks (Fig. 9c).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from torchrl_hgg.envs.tasks import task_spec  # noqa: E402  (registers the task ids)
+from torchrl_hgg.envs.tasks import GoalKind, task_spec  # noqa: E402  (registers the task ids)
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -171,39 +175,121 @@ def mean_table(run_dirs: list[Path], column: str = "test_success", label_keys=()
     return "\n".join(lines)
 
 
+def proposal_distances(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Per cycle: its last episode count and the mean distance of its proposed goals to their
+    targets, in the task's own measure (the rotation angle, in radians, between quaternion
+    goals, as the Hand rotate envs score them; the Euclidean distance otherwise)."""
+    proposals = read_csv(run_dir / "proposals.csv")
+    if not proposals:
+        raise ValueError(f"{run_dir / 'proposals.csv'} holds no proposals.")
+    columns = sorted(k for k in proposals if k.startswith("goal_"))
+    goals = np.stack([proposals[k] for k in columns], -1)
+    targets = np.stack([proposals[k.replace("goal_", "target_")] for k in columns], -1)
+    if goal_kind(run_dir) is GoalKind.QUATERNION:
+        distance = gym.make(run_spec(run_dir).env_id).unwrapped._goal_distance(goals, targets)[1]
+    else:
+        distance = np.linalg.norm(goals - targets, axis=-1)
+    cycles = np.unique(proposals["cycle"])
+    means = np.array([distance[proposals["cycle"] == c].mean() for c in cycles])
+    progress = read_csv(run_dir / "progress.csv")
+    episode_of = {}
+    if progress:
+        cycle = progress.get("cycle", np.arange(len(progress["episode"])))
+        episode_of = dict(zip(cycle, progress["episode"], strict=True))
+    keep = np.array([c in episode_of for c in cycles], dtype=bool)
+    return np.array([episode_of[c] for c in cycles[keep]]), means[keep]
+
+
+def run_spec(run_dir: Path):
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    return task_spec(config.get("task", "FetchPush"), config.get("distribution", "interval"))
+
+
+def goal_kind(run_dir: Path) -> GoalKind:
+    return run_spec(run_dir).goal_kind
+
+
+def plot_goal_distance(run_dirs: list[Path], out: Path, title: str = "", label_keys=()):
+    """Median and 20-80% band over seeds of :func:`proposal_distances`, per method (Fig. 9c)."""
+    grouped = defaultdict(list)
+    for run_dir in run_dirs:
+        grouped[method_label(run_dir, tuple(label_keys))].append(proposal_distances(run_dir))
+    kinds = {goal_kind(run_dir) for run_dir in run_dirs}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, runs in sorted(grouped.items()):
+        length = min(len(episodes) for episodes, _ in runs)
+        episodes = runs[0][0][:length]
+        values = np.stack([distances[:length] for _, distances in runs])
+        low, high = np.percentile(values, [20, 80], axis=0)
+        seeds = f"{len(values)} seed" + ("s" if len(values) > 1 else "")
+        (line,) = ax.plot(episodes, np.median(values, axis=0), label=f"{label} ({seeds})")
+        ax.fill_between(episodes, low, high, color=line.get_color(), alpha=0.25)
+    unit = "rotation angle, rad" if kinds == {GoalKind.QUATERNION} else "Euclidean"
+    ax.set_xlabel("episodes")
+    ax.set_ylabel(f"proposed goal to target ({unit})")
+    ax.set_title(title or "distance of the proposed goals to their targets")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
 def plot_goals(run_dir: Path, out: Path):
+    """Proposed goals on the table plane (and, for goals off the table, their height) coloured
+    by cycle, with the targets and any wall (Fig. 9a/b), and their distance to the targets."""
     path = run_dir / "proposals.csv"
     proposals = read_csv(path) if path.exists() else {}
     progress = read_csv(run_dir / "progress.csv")
-    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.5))
-    if proposals:
+    position = goal_kind(run_dir) is GoalKind.POSITION
+    # Goals that leave the table plane (pick and place: 5 cm or more) get a side view of their height.
+    height = (
+        position
+        and bool(proposals)
+        and np.ptp(np.concatenate([proposals["goal_2"], proposals["target_2"]])) > 0.05
+    )
+    panels = (3 if height else 2) if position else 1  # orientations have no plane to draw
+    fig, axes = plt.subplots(1, panels, figsize=(5.5 * panels, 4.5), squeeze=False)
+    axes = list(axes[0])
+    plane, right = axes[0], axes[-1]
+    if proposals and position:
         time = proposals["cycle"]
-        left.scatter(
-            proposals["target_0"], proposals["target_1"], c="red", marker="x", s=12, label="targets"
-        )
-        points = left.scatter(
-            proposals["goal_0"], proposals["goal_1"], c=time, cmap="winter", s=8, label="proposed"
-        )
-        fig.colorbar(points, ax=left, label="cycle")
+        views = [(plane, "goal_0", "goal_1", "target_0", "target_1")]
+        if height:
+            views.append((axes[1], "goal_1", "goal_2", "target_1", "target_2"))
+        for ax, gx, gy, tx, ty in views:
+            ax.scatter(proposals[tx], proposals[ty], c="red", marker="x", s=12, label="targets")
+            points = ax.scatter(
+                proposals[gx], proposals[gy], c=time, cmap="winter", s=8, label="proposed"
+            )
+        fig.colorbar(points, ax=list(axes[:-1]), label="cycle")
         for low, high in obstacle_boxes(run_dir):
-            left.add_patch(
+            plane.add_patch(
                 Rectangle(
                     (low[0], low[1]), high[0] - low[0], high[1] - low[1], color="0.4", label="wall"
                 )
             )
-        left.set_aspect("equal", adjustable="datalim")
-        left.legend(loc="best")
-    left.set_xlabel("goal x")
-    left.set_ylabel("goal y")
-    left.set_title("proposed exploration goals (blue: early, green: late)")
-    if progress and "goal_distance" in progress:
+        plane.set_aspect("equal", adjustable="datalim")
+        plane.legend(loc="best")
+        if height:
+            axes[1].set_xlabel("goal y")
+            axes[1].set_ylabel("goal height z")
+            axes[1].set_title("their height (side view)")
+    if position:
+        plane.set_xlabel("goal x")
+        plane.set_ylabel("goal y")
+        plane.set_title("proposed exploration goals (blue: early, green: late)")
+    if proposals:
+        episodes, distances = proposal_distances(run_dir)
+        right.plot(episodes, distances)
+    elif progress and "goal_distance" in progress:
         right.plot(progress["episode"], progress["goal_distance"])
     right.set_xlabel("episodes")
-    right.set_ylabel("mean ||proposed - target||")
+    kind = "rotation angle, rad" if goal_kind(run_dir) is GoalKind.QUATERNION else "Euclidean"
+    right.set_ylabel(f"mean proposed goal to target ({kind})")
     right.set_title("distance of proposed goals to targets")
     right.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -221,6 +307,13 @@ def main(argv=None):
     goals = sub.add_parser("goals", help="proposed goals and their distance to targets")
     goals.add_argument("run", type=Path)
     goals.add_argument("--out", type=Path, default=Path("goals.png"))
+    distance = sub.add_parser(
+        "goal-distance", help="distance of proposed goals to targets over seeds, per method"
+    )
+    distance.add_argument("runs", nargs="+", type=Path)
+    distance.add_argument("--out", type=Path, default=Path("goal_distance.png"))
+    distance.add_argument("--title", default="")
+    distance.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
     table = sub.add_parser("table", help="markdown table of success at given episode counts")
     table.add_argument("runs", nargs="+", type=Path)
     table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
@@ -258,6 +351,11 @@ def run_command(parser, args) -> None:
         if missing:
             parser.error(f"no progress.csv in: {', '.join(missing)}")
         plot_curves(args.runs, args.out, args.column, args.title, args.label_keys)
+    elif args.command == "goal-distance":
+        missing = [str(r) for r in args.runs if not (r / "proposals.csv").exists()]
+        if missing:
+            parser.error(f"no proposals.csv in: {', '.join(missing)}")
+        plot_goal_distance(args.runs, args.out, args.title, args.label_keys)
     else:
         if not (args.run / "progress.csv").exists():
             parser.error(f"no progress.csv in {args.run}")

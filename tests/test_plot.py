@@ -122,3 +122,77 @@ def test_command_line_names_a_missing_column_in_one_line(tmp_path, capsys):
         plot.main(["table", str(run), "--column", "nope"])
     assert exit_info.value.code == 2
     assert "has no column 'nope'" in capsys.readouterr().err
+
+
+def write_proposals(run, rows):
+    goal_dim = (len(rows[0]) - 2) // 2
+    fields = [f"goal_{d}" for d in range(goal_dim)] + [f"target_{d}" for d in range(goal_dim)]
+    with open(run / "proposals.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["cycle", "env", *fields])
+        writer.writerows(rows)
+
+
+def rotated_about_z(angle):
+    return [np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)]
+
+
+def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_path):
+    run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
+    config = yaml.safe_load((run / "config.yaml").read_text())
+    config.update(task="HandManipulateEggRotate", distribution="interval")
+    (run / "config.yaml").write_text(yaml.safe_dump(config))
+    # Cycle 0: goals 0.6 and 0.2 rad about z from their targets; cycle 1: on them.
+    write_proposals(
+        run,
+        [
+            [0, 0, *rotated_about_z(0.6), *rotated_about_z(0.0)],
+            [0, 1, *rotated_about_z(1.0), *rotated_about_z(0.8)],
+            [1, 0, *rotated_about_z(0.3), *rotated_about_z(0.3)],
+        ],
+    )
+    with open(run / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    with open(run / "progress.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["cycle", *rows[0]])
+        writer.writeheader()
+        writer.writerows({"cycle": i, **row} for i, row in enumerate(rows))
+    episodes, distances = plot.proposal_distances(run)
+    assert list(episodes) == [500, 1000]
+    np.testing.assert_allclose(distances, [0.4, 0.0], atol=1e-6)  # not the quaternions' l2
+    plot.plot_goal_distance([run], tmp_path / "distance.png")
+    plot.plot_goals(run, tmp_path / "goals.png")
+    assert (tmp_path / "distance.png").stat().st_size > 0 and (tmp_path / "goals.png").exists()
+
+
+def test_goal_plot_adds_a_height_view_for_goals_off_the_table(tmp_path, monkeypatch):
+    run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
+    with open(run / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    with open(run / "progress.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["cycle", *rows[0]])
+        writer.writeheader()
+        writer.writerows({"cycle": i, **row} for i, row in enumerate(rows))
+    write_proposals(
+        run,
+        [[0, 0, 1.3, 0.6, 0.42, 1.3, 0.9, 0.87], [1, 0, 1.3, 0.9, 0.60, 1.3, 0.9, 0.87]],
+    )
+    panels = []
+    original = plot.plt.subplots
+
+    def counting_subplots(rows, columns, **kwargs):
+        panels.append(columns)
+        return original(rows, columns, **kwargs)
+
+    monkeypatch.setattr(plot.plt, "subplots", counting_subplots)
+    plot.plot_goals(run, tmp_path / "goals.png")
+    assert panels == [3]
+    episodes, distances = plot.proposal_distances(run)
+    np.testing.assert_allclose(distances, [np.hypot(0.3, 0.45), 0.27])
+
+
+def test_goal_distance_command_needs_proposals(tmp_path, capsys):
+    run = fake_run(tmp_path, "her0", "her", "none", [0.0])
+    with pytest.raises(SystemExit):
+        plot.main(["goal-distance", str(run)])
+    assert f"no proposals.csv in: {run}" in capsys.readouterr().err
