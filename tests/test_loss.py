@@ -79,16 +79,30 @@ def test_loss_takes_the_actors_key_and_bounds():
     torch.testing.assert_close(out["action_penalty"], expected)
 
 
-@pytest.mark.parametrize("clip_return", [True, False])
-def test_losses_and_grads_equal_forward_and_backward(clip_return):
-    ac, loss = make_loss(action_l2=0.5, clip_return=clip_return)
-    ref_ac, ref_loss = make_loss(action_l2=0.5, clip_return=clip_return)
-    # Networks away from their targets and normaliser statistics, the same in both.
+def move_away_from_targets(ac, ref_ac):
+    """Gives both networks the same parameters, away from their (initial) targets."""
     for net, ref in ((ac.actor, ref_ac.actor), (ac.critic, ref_ac.critic)):
         with torch.no_grad():
             for p, ref_p in zip(net.parameters(), ref.parameters(), strict=True):
                 ref_p.add_(0.1 * torch.randn_like(ref_p))
                 p.copy_(ref_p)
+
+
+def assert_same_grads(ac, ref_ac):
+    for mine, theirs in zip(
+        [*ac.actor.parameters(), *ac.critic.parameters()],
+        [*ref_ac.actor.parameters(), *ref_ac.critic.parameters()],
+        strict=True,
+    ):
+        assert torch.equal(mine.grad, theirs.grad)
+
+
+@pytest.mark.parametrize("clip_return", [True, False])
+def test_losses_and_grads_equal_forward_and_backward(clip_return):
+    ac, loss = make_loss(action_l2=0.5, clip_return=clip_return)
+    ref_ac, ref_loss = make_loss(action_l2=0.5, clip_return=clip_return)
+    # Networks away from their targets and normaliser statistics, the same in both.
+    move_away_from_targets(ac, ref_ac)
     observations = 2 + torch.randn(50, 3)
     ac.obs_normalizer.update(observations)
     ref_ac.obs_normalizer.update(observations)
@@ -99,12 +113,7 @@ def test_losses_and_grads_equal_forward_and_backward(clip_return):
     assert set(got.keys()) == set(expected.keys())
     for key in expected.keys():
         assert torch.equal(got[key], expected[key].detach()), key
-    for mine, theirs in zip(
-        [*ac.actor.parameters(), *ac.critic.parameters()],
-        [*ref_ac.actor.parameters(), *ref_ac.critic.parameters()],
-        strict=True,
-    ):
-        assert torch.equal(mine.grad, theirs.grad)
+    assert_same_grads(ac, ref_ac)
 
 
 @pytest.mark.parametrize("rows", [32, 24])
@@ -114,11 +123,7 @@ def test_manual_losses_and_grads_equal_losses_and_grads_bitwise(clip_return, row
     # a batch size that is not a power of two (1 / B rounds).
     ac, loss = make_loss(action_l2=0.5, clip_return=clip_return)
     ref_ac, ref_loss = make_loss(action_l2=0.5, clip_return=clip_return)
-    for net, ref in ((ac.actor, ref_ac.actor), (ac.critic, ref_ac.critic)):
-        with torch.no_grad():
-            for p, ref_p in zip(net.parameters(), ref.parameters(), strict=True):
-                ref_p.add_(0.1 * torch.randn_like(ref_p))
-                p.copy_(ref_p)
+    move_away_from_targets(ac, ref_ac)
     for normalizer in (ac.obs_normalizer, ref_ac.obs_normalizer):
         normalizer.update(2 + torch.arange(150.0).reshape(50, 3).sin())
     batch = varied_batch(3)[:rows]
@@ -127,12 +132,7 @@ def test_manual_losses_and_grads_equal_losses_and_grads_bitwise(clip_return, row
     assert set(got.keys()) == set(expected.keys())
     for key in expected.keys():
         assert torch.equal(got[key], expected[key]), key
-    for mine, theirs in zip(
-        [*ac.actor.parameters(), *ac.critic.parameters()],
-        [*ref_ac.actor.parameters(), *ref_ac.critic.parameters()],
-        strict=True,
-    ):
-        assert torch.equal(mine.grad, theirs.grad)
+    assert_same_grads(ac, ref_ac)
 
 
 def test_manual_gradients_refuse_other_networks_and_losses():

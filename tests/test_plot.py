@@ -133,6 +133,16 @@ def write_proposals(run, rows):
         writer.writerows(rows)
 
 
+def number_cycles(run):
+    """Adds the recipe's cycle column to a fake run's progress.csv."""
+    with open(run / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    with open(run / "progress.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["cycle", *rows[0]])
+        writer.writeheader()
+        writer.writerows({"cycle": i, **row} for i, row in enumerate(rows))
+
+
 def rotated_about_z(angle):
     return [np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)]
 
@@ -151,12 +161,7 @@ def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_pat
             [1, 0, *rotated_about_z(0.3), *rotated_about_z(0.3)],
         ],
     )
-    with open(run / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    with open(run / "progress.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["cycle", *rows[0]])
-        writer.writeheader()
-        writer.writerows({"cycle": i, **row} for i, row in enumerate(rows))
+    number_cycles(run)
     episodes, distances = plot.proposal_distances(run)
     assert list(episodes) == [500, 1000]
     np.testing.assert_allclose(distances, [0.4, 0.0], atol=1e-6)  # not the quaternions' l2
@@ -167,12 +172,7 @@ def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_pat
 
 def test_goal_plot_adds_a_height_view_for_goals_off_the_table(tmp_path, monkeypatch):
     run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
-    with open(run / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    with open(run / "progress.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["cycle", *rows[0]])
-        writer.writeheader()
-        writer.writerows({"cycle": i, **row} for i, row in enumerate(rows))
+    number_cycles(run)
     write_proposals(
         run,
         [[0, 0, 1.3, 0.6, 0.42, 1.3, 0.9, 0.87], [1, 0, 1.3, 0.9, 0.60, 1.3, 0.9, 0.87]],

@@ -20,7 +20,7 @@ from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
 from gymnasium_robotics.envs.fetch.slide import MujocoFetchSlideEnv
 from gymnasium_robotics.utils import rotations
 
-from torchrl_hgg.envs.joint_index import RobotJointIndex
+from torchrl_hgg.envs.joint_index import RobotJointIndex, built_for_model
 from torchrl_hgg.envs.regions import Region, Segment
 
 WALL_GEOM = "hgg_wall"
@@ -274,13 +274,11 @@ class TaskDistributionFetchMixin:
         self.initial_qvel = np.copy(self.data.qvel)
 
     def _observation_index(self) -> _FetchObservationIndex:
-        # Built for the model the env simulates: a walled env replaces the
-        # simulator's model after the parent's set-up.
-        index = getattr(self, "_cached_observation_index", None)
-        if index is None or index.joints.model is not self.model:
-            index = _FetchObservationIndex(self.model, has_object=self.has_object)
-            self._cached_observation_index = index
-        return index
+        return built_for_model(
+            self,
+            "_observation_index_cache",
+            lambda model: _FetchObservationIndex(model, has_object=self.has_object),
+        )
 
     def _site_velocity(self, site: int, *, rotational: bool) -> np.ndarray:
         jacobian = np.zeros((3, self.model.nv))

@@ -19,7 +19,7 @@ from gymnasium_robotics.envs.shadow_dexterous_hand.reach import (
 )
 from gymnasium_robotics.utils import rotations
 
-from torchrl_hgg.envs.joint_index import RobotJointIndex, joint_qvel_index
+from torchrl_hgg.envs.joint_index import RobotJointIndex, built_for_model, joint_qvel_index
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 POSE_SIZE = 7  # object position (3) followed by its quaternion (4)
@@ -72,11 +72,11 @@ class RotationGoalMixin:
         }
 
     def _observation_index(self) -> tuple[RobotJointIndex, np.ndarray]:
-        index = getattr(self, "_cached_observation_index", None)
-        if index is None or index[0].model is not self.model:
-            index = (RobotJointIndex(self.model), joint_qvel_index(self.model, "object:joint"))
-            self._cached_observation_index = index
-        return index
+        return built_for_model(
+            self,
+            "_observation_index_cache",
+            lambda model: (RobotJointIndex(model), joint_qvel_index(model, "object:joint")),
+        )
 
     def _goal_distance(self, goal_a, goal_b):
         quat_a = np.asarray(goal_a)[..., -4:]
@@ -174,9 +174,7 @@ class HandReachTaskEnv(MujocoHandReachEnv):
     def _get_obs(self):
         # The simulator's observation, with the robot joints read through
         # index arrays built once.
-        joints = getattr(self, "_cached_joint_index", None)
-        if joints is None or joints.model is not self.model:
-            joints = self._cached_joint_index = RobotJointIndex(self.model)
+        joints = built_for_model(self, "_joint_index_cache", RobotJointIndex)
         achieved_goal = self._get_achieved_goal().ravel()
         observation = np.concatenate(
             [joints.qpos(self.data), joints.qvel(self.data), achieved_goal]

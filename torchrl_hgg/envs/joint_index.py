@@ -35,6 +35,19 @@ def joint_qvel_index(model: mujoco.MjModel, name: str) -> np.ndarray:
     return np.arange(start, start + size)
 
 
+def built_for_model(env, name: str, build):
+    """``build(env.model)``, kept on ``env`` as ``name`` until the env simulates another model.
+
+    A walled env replaces the simulator's model after the parent's set-up, so
+    indices are built for the model in use, not the first one.
+    """
+    cached = getattr(env, name, None)
+    if cached is None or cached[0] is not env.model:
+        cached = (env.model, build(env.model))
+        setattr(env, name, cached)
+    return cached[1]
+
+
 class RobotJointIndex:
     """Where the robot's joints sit in ``qpos`` and ``qvel``, for one compiled model.
 
