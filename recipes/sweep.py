@@ -11,8 +11,8 @@ of values when several keys are given) with one thread. A run whose
 ``progress.csv`` already has every cycle is skipped and one with a checkpoint is
 resumed, so the same command continues an interrupted sweep. When the runs
 fill the cores (2 x --parallel > cores) they evaluate in place
-(``background_eval=false``) unless told otherwise. At the end
-``ROOT/success.png`` compares the methods, and the values of the grid's keys and
+(``background_eval=false``) unless told otherwise. When it has run
+anything, ``ROOT/success.png`` compares the root's finished runs' methods, and the values of the grid's keys and
 of any other key the root's runs differ in (runs of several sweeps can share a
 root), as median and 20-80% band over seeds.
 
@@ -122,6 +122,22 @@ def plan_runs(root: Path, methods, seeds, grid: dict[str, list[str]], overrides:
         ]
         queue.append((run_dir, command))
     return queue
+
+
+def finished_runs(root: Path) -> list[Path]:
+    """The runs under ``root`` that have logged every cycle their own ``config.yaml`` asks for.
+
+    Runs still in flight (another sweep's, or one this sweep could not finish)
+    are left out, so a figure never mixes full curves with partial ones.
+    """
+    runs = []
+    for run_dir in sorted(root.iterdir()):
+        if not (run_dir / "config.yaml").exists():
+            continue
+        config = yaml.safe_load((run_dir / "config.yaml").read_text())
+        if finished_cycles(run_dir) >= int(config["epochs"]) * int(config["cycles"]):
+            runs.append(run_dir)
+    return runs
 
 
 def resumed_cycles(run_dir: Path) -> int:
@@ -334,13 +350,15 @@ def main(argv=None):
         for run_dir, command in queue:
             print(f"  {run_dir}: {' '.join(command[2:])}")
         return
+    ran_any = bool(queue)
     if engine == "ray":
         failed = run_on_ray(queue, args.address, threads, args.retries)
     else:
         failed = run_local(queue, args.parallel)
 
-    runs = sorted(p for p in args.root.iterdir() if (p / "progress.csv").exists())
-    if runs:
+    runs = finished_runs(args.root)
+    # With nothing run now the figure would be redrawn from the same data.
+    if ran_any and runs:
         # The root may hold runs of other sweeps: split by every key their settings differ in.
         label_keys = [*grid, *(key for key in differing_keys(runs) if key not in grid)]
         plot_curves(runs, args.root / "success.png", title=args.root.name, label_keys=label_keys)

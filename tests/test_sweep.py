@@ -73,6 +73,27 @@ def test_tiny_sweep_end_to_end(tmp_path):
     assert (tmp_path / "success.png").exists()
 
 
+def test_the_figure_leaves_out_runs_in_flight_and_is_not_redrawn_when_nothing_ran(tmp_path):
+    command = [
+        "--root", str(tmp_path), "--methods", "hgg", "--seeds", "0", "--parallel", "1",
+        "--", "epochs=1", "cycles=1", "episodes=2", "eval_episodes=2", "warmup_steps=50",
+        "updates_per_episode=1", "batch_size=8", "hidden_size=8", "plots=false",
+    ]  # fmt: skip
+    sweep.main(command)
+    finished = tmp_path / "hgg-s0"
+    in_flight = tmp_path / "her-s0"
+    in_flight.mkdir()
+    config = yaml.safe_load((finished / "config.yaml").read_text())
+    (in_flight / "config.yaml").write_text(yaml.safe_dump({**config, "cycles": 3}))
+    (in_flight / "progress.csv").write_text((finished / "progress.csv").read_text())
+    assert sweep.finished_runs(tmp_path) == [finished]
+
+    figure = tmp_path / "success.png"
+    figure.unlink()
+    sweep.main(command)  # every run of this sweep is done: nothing new to draw
+    assert not figure.exists()
+
+
 def test_dry_run_prints_the_grid_and_its_cost(tmp_path, capsys):
     sweep.main(
         ["--root", str(tmp_path), "--methods", "hgg", "her", "--seeds", "0", "1", "--dry-run",
