@@ -4,7 +4,8 @@ Loads the actor of a trained run (a recipe checkpoint, e.g. HGG+EBP seed 4 of
 FetchPush-interval at 2,000 episodes: its policy pushes from the curriculum
 task's corner start to some of the square's goals and not to others, so its
 success rates spread over [0, 1]) and judges 20 goals of FetchPush-curriculum
-with:
+(or, with ``--task FetchPickAndPlace``, of FetchPickAndPlace-curriculum, whose
+goals fill a 3-D box, half of them in the air) with:
 
 - the exact estimator of appendix B.4 (100 goals in each ball), twice with
   different ball samples: the difference of the two is the exact estimator's
@@ -13,11 +14,16 @@ with:
 
 Per estimator: env steps, seconds, mean and 90th-percentile absolute error
 against the first exact estimate, and how often it puts a goal on the other
-side of the curriculum's band [0.1, 0.9] (accept vs reject) than the exact one.
+side of the curriculum's band [0.1, 0.9] (accept vs reject) than the exact one;
+for the shared estimator also the mean number of rollouts a ball caught. The
+ball spans the goal coordinates that vary over the task's targets, as in the
+recipe.
 
-Prints the figures and merges them under "oracle" into benchmarks/results.json.
+Prints the figures and merges them under "oracle" (FetchPush) or
+"oracle_<task>" into benchmarks/results.json.
 
-Run: .venv/bin/python benchmarks/oracle.py RUN_DIR   (a run directory with checkpoint.pt)
+Run: .venv/bin/python benchmarks/oracle.py RUN_DIR [--task FetchPickAndPlace]
+(RUN_DIR a run directory with checkpoint.pt, trained on the same task)
 """
 
 from __future__ import annotations
@@ -58,27 +64,33 @@ def load_actor(run_dir: Path):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path)
+    parser.add_argument("--task", choices=("FetchPush", "FetchPickAndPlace"), default="FetchPush")
     args = parser.parse_args()
     torch.set_num_threads(1)
     actor, saved = load_actor(args.run)
-    spec = task_spec("FetchPush", "curriculum")
-    env = make_env("FetchPush", "curriculum", num_envs=100, seed=7)
+    if saved["task"] != args.task:
+        parser.error(f"{args.run} was trained on {saved['task']}, not --task {args.task}")
+    spec = task_spec(args.task, "curriculum")
+    env = make_env(args.task, "curriculum", num_envs=100, seed=7)
     radius = gym_envs(env)[0].unwrapped.distance_threshold
-    goals = torch.cat([env.reset()["desired_goal"] for _ in range(1)])[:GOALS]
+    reset_goals = env.reset()["desired_goal"]
+    ball_dims = torch.nonzero(reset_goals.std(0) > 1e-6).flatten().tolist()
+    goals = reset_goals[:GOALS]
 
     def judge(name, **options):
         oracle = SuccessRateOracle(
             actor, env, make_reward_fn(spec.env_id), radius=radius, horizon=spec.horizon,
-            ball_dims=(0, 1), **options,
+            ball_dims=ball_dims, **options,
         )  # fmt: skip
         start = time.perf_counter()
         rates = oracle.success_rate(goals)
         seconds = time.perf_counter() - start
         print(f"  {name:22s} {oracle.env_steps:7d} env steps {seconds:7.1f} s", flush=True)
-        return rates, oracle.env_steps, seconds
+        return rates, oracle.env_steps, seconds, oracle.ball_counts.float().mean().item()
 
-    print(f"f(pi, g) of {GOALS} FetchPush-curriculum goals, actor of {args.run}:")
-    exact, exact_steps, exact_seconds = judge(
+    print(f"f(pi, g) of {GOALS} {args.task}-curriculum goals (ball over coordinates "
+          f"{ball_dims}), actor of {args.run}:")  # fmt: skip
+    exact, exact_steps, exact_seconds, _ = judge(
         "exact (100 per ball)", samples=100, generator=torch.Generator().manual_seed(1)
     )
     figures = {}
@@ -91,7 +103,7 @@ def main():
         }
     band = (exact >= 0.1) & (exact <= 0.9)
     for name, options in runs.items():
-        rates, steps, seconds = judge(name, **options)
+        rates, steps, seconds, per_ball = judge(name, **options)
         known = ~torch.isnan(rates)
         error = (rates - exact).abs()[known]
         flips = (((rates >= 0.1) & (rates <= 0.9)) != band)[known]
@@ -102,6 +114,7 @@ def main():
             "mean_abs_error": round(float(error.mean()), 4),
             "p90_abs_error": round(float(error.quantile(0.9)), 4),
             "band_disagreements": int(flips.sum()),
+            "rollouts_per_ball": round(per_ball, 1),
         }
     print(
         f"exact rates: mean {exact.mean():.2f}, {int(band.sum())} of {GOALS} in [0.1, 0.9], "
@@ -111,12 +124,13 @@ def main():
         print(
             f"  {name:24s} |error| mean {f['mean_abs_error']:.3f} p90 {f['p90_abs_error']:.3f}, "
             f"band disagreements {f['band_disagreements']}, unknown {f['unknown']}, "
+            f"{f['rollouts_per_ball']:.1f} rollouts a ball, "
             f"{f['env_steps'] / exact_steps:.2f}x the exact env steps"
         )
     merge_results(
         {
-            "oracle": {
-                "task": "FetchPush-curriculum",
+            ("oracle" if args.task == "FetchPush" else f"oracle_{args.task}"): {
+                "task": f"{args.task}-curriculum",
                 "actor": str(args.run),
                 "actor_method": f"{saved['method']}+{saved['prioritization']}",
                 "goals": GOALS,

@@ -155,12 +155,14 @@ class Config:
 
     # --- curriculum: goals with alpha <= f(pi, g) <= 1 - alpha (torchrl_hgg/curriculum.py) ---
     curriculum_alpha: float = 0.1  # the band's margin (Florensa et al., 2018)
-    curriculum_candidates: int = 100  # target goals judged by the oracle per cycle
+    # Target goals judged by the oracle per proposal (one a cycle; one per rollout when
+    # schedule=cycle with rollout_batch < episodes; curriculum_accepted logs the last).
+    curriculum_candidates: int = 100
     # The oracle's estimate of f (torchrl_hgg/oracle.py): exact (oracle_samples goals
     # in each candidate's ball) | shared (oracle_rollouts goals shared by all balls).
     oracle_estimator: str = "shared"
     oracle_samples: int = 100  # per ball, exact estimator (appendix B.4: 10^2)
-    oracle_rollouts: int = 1000  # per cycle, shared estimator
+    oracle_rollouts: int = 1000  # per proposal, shared estimator
     oracle_envs: int = 100  # envs the oracle's rollouts run in at once
 
     # --- logger and run ---
@@ -236,6 +238,11 @@ def check_config(cfg: Config) -> None:
             f"distance='graph' is a grid over the table around its obstacles; {cfg.task} moves "
             "no object over a table (use FetchPush, FetchPickAndPlace or FetchSlide, or "
             "distance=euclidean)."
+        )
+    if cfg.method == "curriculum" and cfg.oracle_envs < 2:
+        raise ValueError(
+            f"method='curriculum' takes the oracle's ball coordinates from the spread of "
+            f"oracle_envs target goals: it needs oracle_envs >= 2, got {cfg.oracle_envs}."
         )
     if not 0 < cfg.curriculum_alpha < 0.5:
         raise ValueError(f"curriculum_alpha must lie in (0, 0.5), got {cfg.curriculum_alpha}.")

@@ -213,7 +213,7 @@ def seconds_per_cycle(task: str) -> float:
 
 
 def oracle_seconds_per_cycle(values: dict[str, str]) -> float:
-    """The curriculum oracle's rollouts in one cycle (0 for the other methods)."""
+    """The seconds of the curriculum oracle's rollouts in one cycle (0 for the other methods)."""
     if values.get("method") != "curriculum":
         return 0.0
     from recipes.hgg import Config
@@ -226,6 +226,12 @@ def oracle_seconds_per_cycle(values: dict[str, str]) -> float:
         rollouts = samples * int(values.get("curriculum_candidates", cfg.curriculum_candidates))
     else:
         rollouts = int(values.get("oracle_rollouts", cfg.oracle_rollouts))
+    # The oracle's envs run whole batches, the last one padded.
+    envs = int(values.get("oracle_envs", cfg.oracle_envs))
+    rollouts = -(-rollouts // envs) * envs
+    # schedule=cycle with rollout_batch < episodes proposes once per rollout.
+    if values.get("schedule", cfg.schedule) == "cycle" and "rollout_batch" in values:
+        rollouts *= int(values.get("episodes", cfg.episodes)) // int(values["rollout_batch"])
     try:
         rate = float(_measured()["rollout"]["torchrl_policy_steps_per_s"])
     except (KeyError, TypeError, ValueError):

@@ -230,6 +230,10 @@ def test_normalizer_data(tmp_path, override, count):
         (("distribution=curriculum", "curriculum_alpha=0.5"), r"curriculum_alpha must lie in"),
         ("oracle_estimator=cheap", "Unknown oracle_estimator 'cheap'; allowed: exact, shared"),
         ("oracle_rollouts=0", "oracle_rollouts must be >= 1"),
+        (
+            ("distribution=curriculum", "method=curriculum", "oracle_envs=1"),
+            "it needs oracle_envs >= 2, got 1",
+        ),
         ("episodes=30", r"one cycle of episodes=30 must fit in the replay buffer \(buffer_size=20"),
         (
             ("episodes=100000000", "buffer_size=100000000"),
@@ -376,6 +380,8 @@ def test_curriculum_run_logs_the_oracle_apart_and_resumes_exactly(tmp_path):
         seconds = [float(r["oracle_time_s"]) for r in run]
         assert 0 < seconds[0] < seconds[1] < seconds[2] <= float(run[-1]["time_s"])
     for key in ("goal_distance", "task_set_distance", "loss_value", "test_success"):
+        assert [r[key] for r in a] == [r[key] for r in b], key
+    for key in ("oracle_env_steps", "curriculum_accepted"):
         assert [r[key] for r in a] == [r[key] for r in b], key
     # Without a pool every HGG-style column is empty; the curriculum's goals are targets' kin.
     assert all(r["pool_size"] == "0" for r in a)

@@ -131,6 +131,14 @@ def test_a_curriculum_cycle_costs_its_oracle_rollouts_too():
     assert sweep.core_hours(curriculum) == pytest.approx(sweep.core_hours(her) + 10 * shared / 3600)
     exact = sweep.oracle_seconds_per_cycle({"method": "curriculum", "oracle_estimator": "exact"})
     assert exact == pytest.approx(10 * shared)  # 100 candidates x 100 samples: 10x the rollouts
+    padded = sweep.oracle_seconds_per_cycle(
+        {"method": "curriculum", "oracle_rollouts": "950", "oracle_envs": "100"}
+    )
+    assert padded == pytest.approx(shared)  # 950 rollouts run as 10 batches of 100
+    per_rollout = {"method": "curriculum", "schedule": "cycle", "episodes": "50"}
+    assert sweep.oracle_seconds_per_cycle({**per_rollout, "rollout_batch": "10"}) == pytest.approx(
+        5 * shared
+    )  # one proposal per rollout of 10 episodes
 
 
 def test_the_sweeps_figure_splits_by_every_key_the_roots_runs_differ_in(tmp_path):

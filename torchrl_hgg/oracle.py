@@ -15,7 +15,7 @@ from torchrl_hgg._validation import Choice, check_positive_int
 
 
 class OracleEstimator(Choice):
-    """How :class:`SuccessRateOracle` estimates ``f(pi, g)``.
+    """How :class:`SuccessRateOracle` estimates ``f(pi, g)`` (Ren et al., 2019, appendix B.4).
 
     ``"exact"``: appendix B.4 as written, ``samples`` fresh goals in the ball
     of every queried goal, one rollout each. ``"shared"``: one set of
@@ -23,7 +23,14 @@ class OracleEstimator(Choice):
     queried ball, each rolled out once, and for each queried goal the
     success fraction of those that fall into its ball: each estimate is still
     a mean over goals uniform in its ball (so unbiased), from fewer env steps
-    when balls overlap, as those of a curriculum's candidates do.
+    when balls overlap, as those of a curriculum's candidates do. How many
+    rollouts a ball caught is in :attr:`SuccessRateOracle.ball_counts`: it
+    falls with the box's volume, so a 3-D goal region leaves fewer per ball
+    than a table's 2-D one for the same ``shared_rollouts``.
+
+    Examples:
+        >>> OracleEstimator("shared") is OracleEstimator.SHARED
+        True
     """
 
     EXACT = "exact"
@@ -41,12 +48,15 @@ class SuccessRateOracle:
     (written over the env's goal before each policy call); all rollouts of a
     query run batched, one policy call per step for the whole batch.
     :attr:`env_steps` counts what the oracle spent (padding of the last batch
-    included), apart from any training, and :attr:`seconds` the wall-clock
-    time of its rollouts.
+    included), apart from any training, :attr:`seconds` the wall-clock
+    time of its rollouts, and :attr:`ball_counts` how many rollouts each
+    estimate of the last query rests on.
 
     The ball spans the goal coordinates ``ball_dims`` (the others are kept):
     the coordinates along which the task's goals vary, e.g. x and y of a
-    table-top push whose goals all lie on the table.
+    table-top push whose goals all lie on the table. The shared estimator
+    rolls out toward the first queried goal's other coordinates, so its
+    queried goals must agree on them.
 
     Args:
         actor (TensorDictModuleBase): the policy, run deterministically.
@@ -77,11 +87,13 @@ class SuccessRateOracle:
         >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
         >>> reach = TensorDictModule(lambda o, g: (10 * (g - o)).clamp(-1, 1), ["observation", "desired_goal"], ["action"])
         >>> oracle = SuccessRateOracle(reach, make_point_env(num_envs=10, seed=0), point_reward_fn(),
-        ...                            radius=0.05, horizon=20, samples=10)
+        ...                            radius=0.1, horizon=20, samples=10)
         >>> oracle.success_rate(torch.tensor([[0.0, 0.5], [5.0, 5.0]]))  # in the box: reached; off it: not
         tensor([1., 0.])
         >>> oracle.env_steps  # 2 goals x 10 samples x 20 steps
         400
+        >>> oracle.ball_counts  # rollouts behind each estimate
+        tensor([10, 10])
     """
 
     def __init__(
@@ -124,6 +136,7 @@ class SuccessRateOracle:
         self.desired_goal_key = desired_goal_key
         self.env_steps = 0
         self.seconds = 0.0
+        self.ball_counts: torch.Tensor | None = None
 
     def success_rate(self, goals: torch.Tensor) -> torch.Tensor:
         """``f(pi, g)`` for each of ``goals`` (``[n, goal_dim]``), a ``[n]`` tensor.
@@ -139,7 +152,15 @@ class SuccessRateOracle:
             trial_goals = goals.repeat_interleave(self.samples, 0)
             trial_goals[:, dims] += offsets
             success = self.rollout_success(trial_goals).to(goals.dtype)
+            self.ball_counts = torch.full((goals.shape[0],), self.samples)
             return success.reshape(goals.shape[0], self.samples).mean(-1)
+        others = [d for d in range(goals.shape[-1]) if d not in dims]
+        if others and not (goals[:, others] == goals[:1, others]).all():
+            raise ValueError(
+                f"the shared estimator's goals must agree outside ball_dims {list(dims)} (on "
+                f"coordinates {others}): its rollouts share those of the first goal; use "
+                f"estimator='exact' or one query per value."
+            )
         low = goals[:, dims].amin(0) - self.radius
         high = goals[:, dims].amax(0) + self.radius
         uniform = torch.rand(
@@ -153,6 +174,7 @@ class SuccessRateOracle:
             <= self.radius
         )
         counts = inside.sum(-1)
+        self.ball_counts = counts
         rates = (inside * success).sum(-1) / counts.clamp(min=1)
         return torch.where(counts > 0, rates, torch.full_like(rates, float("nan")))
 
@@ -162,7 +184,8 @@ class SuccessRateOracle:
         results = []
         for start in range(0, goals.shape[0], batch):
             chunk = goals[start : start + batch]
-            # The last batch is padded with copies of its first goal (their steps count too).
+            # The env's batch size is fixed: the last batch is padded with copies of its first
+            # goal, whose steps are spent too and so counted.
             padded = torch.cat([chunk, chunk[:1].expand(batch - chunk.shape[0], -1)])
             results.append(self._run(padded)[: chunk.shape[0]])
         return torch.cat(results)
@@ -183,9 +206,10 @@ class SuccessRateOracle:
 
     def _dims(self, goal_dim: int) -> list[int]:
         dims = list(range(goal_dim)) if self.ball_dims is None else list(self.ball_dims)
-        if not dims or max(dims) >= goal_dim or min(dims) < 0:
+        if not dims or max(dims) >= goal_dim or min(dims) < 0 or len(set(dims)) < len(dims):
             raise ValueError(
-                f"ball_dims {self.ball_dims} do not fit goals of dimension {goal_dim}."
+                f"ball_dims must be distinct goal coordinates in [0, {goal_dim}) (goals of "
+                f"dimension {goal_dim}), at least one; got {self.ball_dims}."
             )
         return dims
 
@@ -207,5 +231,12 @@ class SuccessRateOracle:
     def load_state_dict(self, state_dict: dict) -> None:
         self.env_steps = int(state_dict["env_steps"])
         self.seconds = float(state_dict.get("seconds", 0.0))  # states saved before it existed
-        if state_dict["generator"] is not None and self.generator is not None:
+        if (state_dict["generator"] is None) != (self.generator is None):
+            # Resuming would silently draw other balls than the saved run did.
+            raise ValueError(
+                "the saved oracle and this one must both have a generator or neither: saved "
+                f"{'with' if state_dict['generator'] is not None else 'without'}, this one "
+                f"{'with' if self.generator is not None else 'without'}."
+            )
+        if self.generator is not None:
             self.generator.set_state(state_dict["generator"])
