@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import sys
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -65,6 +67,33 @@ def method_label(run_dir: Path, label_keys: tuple[str, ...] = ()) -> str:
     return label
 
 
+def align_seeds(label: str, runs: list[tuple[Path, np.ndarray, np.ndarray]]):
+    """One group's seeds on a common episode axis: ``(episodes, [seeds, len])``.
+
+    Seeds still in flight are cut to the shortest, with a warning that names
+    it; seeds whose logged episodes differ (another ``episodes`` per cycle, say)
+    are refused, as their values would otherwise be paired cycle by cycle.
+    """
+    length = min(len(episodes) for _, episodes, _ in runs)
+    first_dir, first_episodes, _ = runs[0]
+    for run_dir, episodes, _ in runs[1:]:
+        if not np.array_equal(episodes[:length], first_episodes[:length]):
+            raise ValueError(
+                f"{label}: {run_dir} logs episodes {episodes[:3].astype(int).tolist()}..., "
+                f"{first_dir} logs {first_episodes[:3].astype(int).tolist()}...; runs of one "
+                "curve must share their episode counts: split them with --label-keys "
+                "(e.g. episodes) or plot them apart."
+            )
+    if any(len(episodes) > length for _, episodes, _ in runs):
+        shortest = next(run_dir for run_dir, episodes, _ in runs if len(episodes) == length)
+        warnings.warn(
+            f"{label}: cut to {int(first_episodes[length - 1])} episodes, where {shortest} "
+            "ends; its other seeds go on.",
+            stacklevel=3,
+        )
+    return first_episodes[:length], np.stack([values[:length] for _, _, values in runs])
+
+
 def curves_by_method(run_dirs: list[Path], column: str = "test_success", label_keys=()):
     """Per method (and ``label_keys`` values): the common episode grid and one
     row of ``column`` per seed."""
@@ -78,14 +107,9 @@ def curves_by_method(run_dirs: list[Path], column: str = "test_success", label_k
             )
         if progress:
             grouped[method_label(run_dir, tuple(label_keys))].append(
-                (progress["episode"], progress[column])
+                (run_dir, progress["episode"], progress[column])
             )
-    curves = {}
-    for label, runs in grouped.items():
-        length = min(len(episodes) for episodes, _ in runs)
-        episodes = runs[0][0][:length]
-        curves[label] = (episodes, np.stack([values[:length] for _, values in runs]))
-    return curves
+    return {label: align_seeds(label, runs) for label, runs in grouped.items()}
 
 
 def plot_curves(
@@ -258,13 +282,13 @@ def plot_goal_distance(run_dirs: list[Path], out: Path, title: str = "", label_k
     """Median and 20-80% band over seeds of :func:`proposal_distances`, per method (Fig. 9c)."""
     grouped = defaultdict(list)
     for run_dir in run_dirs:
-        grouped[method_label(run_dir, tuple(label_keys))].append(proposal_distances(run_dir))
+        grouped[method_label(run_dir, tuple(label_keys))].append(
+            (run_dir, *proposal_distances(run_dir))
+        )
     kinds = {goal_kind(run_dir) for run_dir in run_dirs}
     fig, ax = plt.subplots(figsize=(6, 4))
     for label, runs in sorted(grouped.items()):
-        length = min(len(episodes) for episodes, _ in runs)
-        episodes = runs[0][0][:length]
-        values = np.stack([distances[:length] for _, distances in runs])
+        episodes, values = align_seeds(label, runs)
         low, high = np.percentile(values, [20, 80], axis=0)
         seeds = f"{len(values)} seed" + ("s" if len(values) > 1 else "")
         (line,) = ax.plot(episodes, np.median(values, axis=0), label=f"{label} ({seeds})")
@@ -383,7 +407,13 @@ def main(argv=None):
     mean.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
     args = parser.parse_args(argv)
     try:
-        run_command(parser, args)
+        with warnings.catch_warnings():
+            # A cut curve is the user's news, not the tool's source line.
+            warnings.simplefilter("always", UserWarning)
+            warnings.showwarning = lambda message, *_, **__: print(
+                f"plot.py: warning: {message}", file=sys.stderr
+            )
+            run_command(parser, args)
     except ValueError as error:  # a run without the asked column or key: the user's to fix
         parser.error(str(error))
 

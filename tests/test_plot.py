@@ -9,7 +9,7 @@ import yaml
 from recipes import plot
 
 
-def fake_run(root, name, method, prioritization, success):
+def fake_run(root, name, method, prioritization, success, episodes_per_cycle=500):
     run = root / name
     run.mkdir()
     (run / "config.yaml").write_text(
@@ -23,7 +23,7 @@ def fake_run(root, name, method, prioritization, success):
         for i, value in enumerate(success):
             writer.writerow(
                 {
-                    "episode": 500 * (i + 1),
+                    "episode": episodes_per_cycle * (i + 1),
                     "test_success": value,
                     "cycle_time_s": 10 + i,
                     "goal_distance": 0.3,
@@ -51,6 +51,34 @@ def test_curves_group_by_method_and_table_reports_median_band(tmp_path):
     assert (tmp_path / "success.png").stat().st_size > 0 and (
         tmp_path / "goals.png"
     ).stat().st_size > 0
+
+
+def test_a_seed_in_flight_cuts_its_curve_with_a_warning(tmp_path):
+    done = fake_run(tmp_path, "hgg0", "hgg", "none", [0.1, 0.2, 0.3])
+    in_flight = fake_run(tmp_path, "hgg1", "hgg", "none", [0.5])
+    with pytest.warns(UserWarning, match=r"HGG: cut to 500 episodes, where .*hgg1 ends"):
+        episodes, values = plot.curves_by_method([done, in_flight])["HGG"]
+    assert episodes.tolist() == [500] and values.tolist() == [[0.1], [0.5]]
+
+
+def test_command_line_says_where_a_curve_is_cut(tmp_path, capsys):
+    done = fake_run(tmp_path, "hgg0", "hgg", "none", [0.1, 0.6])
+    in_flight = fake_run(tmp_path, "hgg1", "hgg", "none", [0.5])
+    plot.main(["reach", str(done), str(in_flight)])
+    out, err = capsys.readouterr()
+    assert err.startswith("plot.py: warning: HGG: cut to 500 episodes") and "| HGG | 2 |" in out
+
+
+def test_seeds_logging_other_episode_counts_are_refused(tmp_path):
+    # K = 25 against K = 100 per cycle: pairing them cycle by cycle would misplace one.
+    short = fake_run(tmp_path, "k25", "hgg", "none", [0.1, 0.2], episodes_per_cycle=25)
+    long = fake_run(tmp_path, "k100", "hgg", "none", [0.1, 0.2], episodes_per_cycle=100)
+    with pytest.raises(
+        ValueError, match=r"k100 logs episodes \[100, 200\].*split them with --label-keys"
+    ):
+        plot.curves_by_method([short, long])
+    with pytest.raises(ValueError, match="must share their episode counts"):
+        plot.success_table([short, long], [100])
 
 
 def test_success_curves_span_the_whole_rate_range(tmp_path, monkeypatch):
