@@ -141,9 +141,18 @@ def finished_runs(root: Path) -> list[Path]:
 
 
 def resumed_cycles(run_dir: Path) -> int:
-    """Cycles a run keeps when it starts again: its logged ones if it resumes, else none."""
-    # The checkpoint may be up to checkpoint_every - 1 cycles behind the log.
-    return finished_cycles(run_dir) if Checkpoint(run_dir / "checkpoint.pt").exists() else 0
+    """Cycles a run keeps when it starts again: those of its last checkpoint, else none."""
+    if not Checkpoint(run_dir / "checkpoint.pt").exists():
+        return 0
+    logged = finished_cycles(run_dir)
+    if not (run_dir / "config.yaml").exists():
+        return logged
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    if logged >= int(config["epochs"]) * int(config["cycles"]):
+        return logged  # its last cycle checkpointed: a run now extended keeps them all
+    # Otherwise the log runs up to checkpoint_every - 1 cycles past the checkpoint,
+    # and those cycles are trained again.
+    return logged - logged % int(config.get("checkpoint_every", 5))
 
 
 def differing_keys(run_dirs: list[Path]) -> list[str]:

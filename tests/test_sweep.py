@@ -120,6 +120,20 @@ def test_dry_run_counts_the_cycles_still_to_go(tmp_path, capsys):
     sweep.main(command)
     assert f"1 runs to go, about {10 * per_cycle:.1f} core-hours" in capsys.readouterr().out
 
+    def stopped_after(cycles, budget):
+        (run_dir / "config.yaml").write_text(
+            yaml.safe_dump({"epochs": 1, "cycles": budget, "checkpoint_every": 5})
+        )
+        (run_dir / "progress.csv").write_text("cycle\n" + "".join(f"{i}\n" for i in range(cycles)))
+        return sweep.resumed_cycles(run_dir)
+
+    # Killed after 33 of 40 cycles: the checkpoint holds 30, so 3 are trained again.
+    assert stopped_after(33, 40) == 30
+    # Finished at 33 (the last cycle checkpoints) and now extended to 40: all 33 kept.
+    assert stopped_after(33, 33) == 33
+    (run_dir / "checkpoint.pt").unlink()
+    assert sweep.resumed_cycles(run_dir) == 0
+
 
 def test_a_curriculum_cycle_costs_its_oracle_rollouts_too():
     her = [sys.executable, "hgg.py", "method=her", "distribution=curriculum", "epochs=1",
