@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import sys
 import warnings
 from collections import defaultdict
@@ -65,6 +66,27 @@ def method_label(run_dir: Path, label_keys: tuple[str, ...] = ()) -> str:
             raise ValueError(f"{run_dir / 'config.yaml'} has no key {key!r}.")
         label += f" {key}={config[key]}"
     return label
+
+
+def differing_keys(run_dirs: list[Path]) -> list[str]:
+    """Recipe keys whose values differ between the runs' ``config.yaml``, in the recipe's order.
+
+    Left out: the seed, the method keys (their labels already say them), the
+    keys a resumed run may change (``cycles``, ``threads``...), which do not make
+    runs different experiments, and keys some configs predate (their value
+    there is unknown).
+    """
+    from recipes.hgg import RESUME_FREE, Config
+
+    configs = [yaml.safe_load((run_dir / "config.yaml").read_text()) for run_dir in run_dirs]
+    ignored = {"seed", "method", "prioritization", *RESUME_FREE}
+    return [
+        field.name
+        for field in dataclasses.fields(Config)
+        if field.name not in ignored
+        and all(field.name in config for config in configs)
+        and len({repr(config[field.name]) for config in configs}) > 1
+    ]
 
 
 def align_seeds(label: str, runs: list[tuple[Path, np.ndarray, np.ndarray]]):
@@ -108,6 +130,14 @@ def curves_by_method(run_dirs: list[Path], column: str = "test_success", label_k
         if progress:
             grouped[method_label(run_dir, tuple(label_keys))].append(
                 (run_dir, progress["episode"], progress[column])
+            )
+    for label, runs in grouped.items():
+        settings = [key for key in differing_keys([r for r, _, _ in runs]) if key not in label_keys]
+        if settings:
+            warnings.warn(
+                f"{label}: its seeds differ in {', '.join(settings)}, so one curve mixes "
+                f"settings; split them with --label-keys {' '.join(settings)}.",
+                stacklevel=2,
             )
     return {label: align_seeds(label, runs) for label, runs in grouped.items()}
 

@@ -41,7 +41,7 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from recipes.plot import plot_curves
+from recipes.plot import differing_keys, plot_curves
 from torchrl_hgg.checkpoint import Checkpoint
 
 RECIPE = Path(__file__).resolve().parent / "hgg.py"
@@ -153,27 +153,6 @@ def resumed_cycles(run_dir: Path) -> int:
     # Otherwise the log runs up to checkpoint_every - 1 cycles past the checkpoint,
     # and those cycles are trained again.
     return logged - logged % int(config.get("checkpoint_every", 5))
-
-
-def differing_keys(run_dirs: list[Path]) -> list[str]:
-    """Recipe keys whose values differ between the runs' ``config.yaml``, in the recipe's order.
-
-    Left out: the seed, the method keys (their labels already say them), the
-    keys a resumed run may change (``cycles``, ``threads``...), which do not make
-    runs different experiments, and keys some configs predate (their value
-    there is unknown).
-    """
-    from recipes.hgg import RESUME_FREE, Config
-
-    configs = [yaml.safe_load((run_dir / "config.yaml").read_text()) for run_dir in run_dirs]
-    ignored = {"seed", "method", "prioritization", *RESUME_FREE}
-    return [
-        field.name
-        for field in dataclasses.fields(Config)
-        if field.name not in ignored
-        and all(field.name in config for config in configs)
-        and len({repr(config[field.name]) for config in configs}) > 1
-    ]
 
 
 def with_resume(run_dir: Path, command: list[str]) -> list[str]:

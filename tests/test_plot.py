@@ -1,6 +1,7 @@
 """Plots and tables over seeds: grouping by method, median and 20-80% band."""
 
 import csv
+import warnings
 
 import numpy as np
 import pytest
@@ -67,6 +68,22 @@ def test_command_line_says_where_a_curve_is_cut(tmp_path, capsys):
     plot.main(["reach", str(done), str(in_flight)])
     out, err = capsys.readouterr()
     assert err.startswith("plot.py: warning: HGG: cut to 500 episodes") and "| HGG | 2 |" in out
+
+
+def test_a_curve_whose_seeds_differ_in_a_setting_warns(tmp_path):
+    runs = [fake_run(tmp_path, f"hgg{c}", "hgg", "none", [0.1, 0.2]) for c in (1, 5)]
+    for run, c in zip(runs, (1, 5), strict=True):
+        (run / "config.yaml").write_text(
+            yaml.safe_dump({"method": "hgg", "prioritization": "none", "hgg_c": c, "seed": c})
+        )
+    with pytest.warns(UserWarning, match="HGG: its seeds differ in hgg_c.*--label-keys hgg_c"):
+        plot.curves_by_method(runs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # split by it (and the seed left out): no warning
+        assert set(plot.curves_by_method(runs, label_keys=("hgg_c",))) == {
+            "HGG hgg_c=1",
+            "HGG hgg_c=5",
+        }
 
 
 def test_seeds_logging_other_episode_counts_are_refused(tmp_path):
