@@ -11,10 +11,10 @@ of values when several keys are given) with one thread. A run whose
 ``progress.csv`` already has every cycle is skipped and one with a checkpoint is
 resumed, so the same command continues an interrupted sweep. When the runs
 fill the cores (2 x --parallel > cores) they evaluate in place
-(``background_eval=false``) unless told otherwise. When it has run
-anything, ``ROOT/success.png`` compares the root's finished runs' methods, and the values of the grid's keys and
-of any other key the root's runs differ in (runs of several sweeps can share a
-root), as median and 20-80% band over seeds.
+(``background_eval=false``) unless told otherwise. When it has run anything,
+``ROOT/success.png`` compares the methods of the root's finished runs, and the
+values of the grid's keys and of any other key those runs differ in (runs of
+several sweeps can share a root), as median and 20-80% band over seeds.
 
 Engines: ``--engine local`` (default) runs ``--parallel`` subprocesses on this
 machine; ``--engine ray`` runs each run as a Ray task (Ray started here on this
@@ -124,20 +124,26 @@ def plan_runs(root: Path, methods, seeds, grid: dict[str, list[str]], overrides:
     return queue
 
 
+def budget_cycles(run_dir: Path) -> int | None:
+    """The cycles the run's own ``config.yaml`` asks for (``None`` without one)."""
+    path = run_dir / "config.yaml"
+    if not path.exists():
+        return None
+    config = yaml.safe_load(path.read_text())
+    return int(config["epochs"]) * int(config["cycles"])
+
+
 def finished_runs(root: Path) -> list[Path]:
     """The runs under ``root`` that have logged every cycle their own ``config.yaml`` asks for.
 
     Runs still in flight (another sweep's, or one this sweep could not finish)
     are left out, so a figure never mixes full curves with partial ones.
     """
-    runs = []
-    for run_dir in sorted(root.iterdir()):
-        if not (run_dir / "config.yaml").exists():
-            continue
-        config = yaml.safe_load((run_dir / "config.yaml").read_text())
-        if finished_cycles(run_dir) >= int(config["epochs"]) * int(config["cycles"]):
-            runs.append(run_dir)
-    return runs
+    return [
+        run_dir
+        for run_dir in sorted(root.iterdir())
+        if (budget := budget_cycles(run_dir)) is not None and finished_cycles(run_dir) >= budget
+    ]
 
 
 def resumed_cycles(run_dir: Path) -> int:
@@ -145,13 +151,12 @@ def resumed_cycles(run_dir: Path) -> int:
     if not Checkpoint(run_dir / "checkpoint.pt").exists():
         return 0
     logged = finished_cycles(run_dir)
-    if not (run_dir / "config.yaml").exists():
-        return logged
-    config = yaml.safe_load((run_dir / "config.yaml").read_text())
-    if logged >= int(config["epochs"]) * int(config["cycles"]):
+    budget = budget_cycles(run_dir)
+    if budget is None or logged >= budget:
         return logged  # its last cycle checkpointed: a run now extended keeps them all
     # Otherwise the log runs up to checkpoint_every - 1 cycles past the checkpoint,
     # and those cycles are trained again.
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
     return logged - logged % int(config.get("checkpoint_every", 5))
 
 
