@@ -23,6 +23,12 @@ them to a Ray cluster instead; a run that fails or whose worker dies is retried
 (``--retries``) and resumes from its checkpoint. ``--dry-run`` prints the runs
 and the core-hours of the cycles they have still to go (a resumed run counts its
 remaining cycles; a curriculum run adds its oracle's rollouts) without starting any.
+
+``--deadline WHEN`` (local engine) starts a run only if it should end by then,
+at the median seconds per cycle its own log or its root's finished runs of the
+same method and episodes measured (else the dry run's estimate): a run cut at a
+session's end loses its checkpoints with the machine, so the cores take the
+runs that fit and leave the others queued for the next sweep.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ import os
 import subprocess
 import sys
 import time
+from datetime import datetime
+from datetime import time as clock_time
 from pathlib import Path
 
 import yaml
@@ -232,9 +240,13 @@ def oracle_seconds_per_cycle(values: dict[str, str]) -> float:
     return rollouts * spec.horizon / rate
 
 
+def _values(command: list[str]) -> dict[str, str]:
+    return dict(o.split("=", 1) for o in command[2:] if "=" in o)
+
+
 def core_hours(command: list[str], done_cycles: int = 0) -> float:
     """Core-hours of the cycles a run has still to go (``done_cycles`` are in its progress)."""
-    values = dict(o.split("=", 1) for o in command[2:] if "=" in o)
+    values = _values(command)
     episodes = int(values.get("episodes", 50))
     per_cycle = seconds_per_cycle(values.get("task", "FetchPush")) * episodes / 50
     per_cycle += oracle_seconds_per_cycle(values)
@@ -242,12 +254,104 @@ def core_hours(command: list[str], done_cycles: int = 0) -> float:
     return max(cycles, 0) * per_cycle * int(values.get("threads", 1)) / 3600
 
 
-def run_local(queue, parallel: int) -> list[Path]:
-    """Runs the queue as subprocesses, ``parallel`` at a time; returns the failed runs."""
-    running, failed = [], []
+def _cycle_times(run_dir: Path) -> list[float]:
+    path = run_dir / "progress.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return [float(row["cycle_time_s"]) for row in csv.DictReader(f) if row.get("cycle_time_s")]
+
+
+# The settings that set a cycle's cost, beyond the task (every run of a root has one task).
+COST_KEYS = ("method", "prioritization", "episodes")
+
+
+def measured_seconds_per_cycle(run_dir: Path, command: list[str]) -> float | None:
+    """The median ``cycle_time_s`` of the run's own log, else of its root's latest finished run alike.
+
+    "Alike" means the same method, prioritisation and episodes per cycle as
+    ``command``; ``None`` when neither has a measurement. Sessions get machines
+    of different speeds, so the latest sibling, most likely run on this
+    machine, stands for them all.
+    """
+    times = _cycle_times(run_dir)
+    if not times and run_dir.parent.exists():
+        from recipes.hgg import Config
+
+        defaults = Config()
+        wanted = {k: _values(command).get(k, str(getattr(defaults, k))) for k in COST_KEYS}
+        alike = [
+            sibling
+            for sibling in finished_runs(run_dir.parent)
+            if all(
+                str(yaml.safe_load((sibling / "config.yaml").read_text()).get(k)) == wanted[k]
+                for k in COST_KEYS
+            )
+        ]
+        if alike:
+            latest = max(alike, key=lambda sibling: (sibling / "progress.csv").stat().st_mtime)
+            times = _cycle_times(latest)
+    return float(sorted(times)[len(times) // 2]) if times else None
+
+
+def seconds_to_go(run_dir: Path, command: list[str]) -> float:
+    """Wall-clock seconds a run needs to end, from the cycles it keeps when it starts."""
+    done = resumed_cycles(run_dir)
+    per_cycle = measured_seconds_per_cycle(run_dir, command)
+    if per_cycle is None:
+        threads = int(_values(command).get("threads", 1))
+        return core_hours(command, done) * 3600 / threads
+    return max(expected_cycles(command[2:]) - done, 0) * per_cycle
+
+
+def parse_deadline(text: str, now: datetime) -> datetime:
+    """``YYYY-MM-DDTHH:MM`` or ``HH:MM`` (today), in the machine's local time, after ``now``."""
+    try:
+        when = datetime.fromisoformat(text)
+    except ValueError:
+        try:
+            when = datetime.combine(now.date(), clock_time.fromisoformat(text))
+        except ValueError:
+            raise ValueError(
+                f"--deadline must be a time like 2026-12-19T21:50 or 21:50, got {text!r}"
+            ) from None
+    if when <= now:
+        raise ValueError(f"--deadline {text!r} has passed (it is now {now:%Y-%m-%d %H:%M})")
+    return when
+
+
+def pop_next_fitting(queue, deadline: datetime | None, now: datetime):
+    """Removes and returns the first queued run that ends by ``deadline`` (``None`` if none does).
+
+    Runs that cannot end in time are dropped from the queue: time only runs out.
+    """
+    while queue:
+        run_dir, command = queue.pop(0)
+        if deadline is None:
+            return run_dir, command
+        needed = seconds_to_go(run_dir, command)
+        if (deadline - now).total_seconds() >= needed:
+            return run_dir, command
+        print(
+            f"left for later: {run_dir} needs about {needed / 60:.0f} min, "
+            f"the deadline is in {(deadline - now).total_seconds() / 60:.0f} min",
+            flush=True,
+        )
+    return None
+
+
+def run_local(queue, parallel: int, deadline: datetime | None = None):
+    """Runs the queue as subprocesses, ``parallel`` at a time; returns ``(started, failed)`` runs.
+
+    With a ``deadline``, a run starts only if it should end by then (``seconds_to_go``).
+    """
+    queue, running, started, failed = list(queue), [], [], []
     while queue or running:
         while queue and len(running) < parallel:
-            run_dir, command = queue.pop(0)
+            if (picked := pop_next_fitting(queue, deadline, datetime.now())) is None:
+                break
+            run_dir, command = picked
+            started.append(run_dir)
             run_dir.mkdir(parents=True, exist_ok=True)
             log = open(run_dir / "train.log", "a")
             print(f"start: {run_dir}", flush=True)
@@ -265,7 +369,7 @@ def run_local(queue, parallel: int) -> list[Path]:
                 if process.returncode != 0:
                     failed.append(run_dir)
                 print(f"{status}: {run_dir}", flush=True)
-    return failed
+    return started, failed
 
 
 def run_on_ray(queue, address: str | None, threads: int, retries: int) -> list[Path]:
@@ -325,6 +429,11 @@ def main(argv=None):
     parser.add_argument("--address", default=None, help="a Ray cluster's address (implies ray)")
     parser.add_argument("--retries", type=int, default=2, help="ray engine: retries of a run")
     parser.add_argument("--dry-run", action="store_true", help="print the grid and its cost only")
+    parser.add_argument(
+        "--deadline",
+        metavar="WHEN",
+        help="local engine: start only the runs that should end by WHEN (2026-12-19T21:50 or 21:50)",
+    )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. epochs=1 cycles=40")
     args = parser.parse_args(argv)
     if args.parallel < 1:
@@ -332,6 +441,14 @@ def main(argv=None):
     if args.retries < 0:
         parser.error(f"--retries must be >= 0, got {args.retries}")
     engine = "ray" if args.address else args.engine
+    deadline = None
+    if args.deadline is not None:
+        if engine == "ray":
+            parser.error("--deadline works with the local engine only")
+        try:
+            deadline = parse_deadline(args.deadline, datetime.now())
+        except ValueError as error:
+            parser.error(str(error))
     try:
         grid = parse_grid(args.grid, args.overrides)
     except ValueError as error:
@@ -349,11 +466,12 @@ def main(argv=None):
         for run_dir, command in queue:
             print(f"  {run_dir}: {' '.join(command[2:])}")
         return
-    ran_any = bool(queue)
     if engine == "ray":
+        ran_any = bool(queue)
         failed = run_on_ray(queue, args.address, threads, args.retries)
     else:
-        failed = run_local(queue, args.parallel)
+        started, failed = run_local(queue, args.parallel, deadline)
+        ran_any = bool(started)
 
     runs = finished_runs(args.root)
     # With nothing run now the figure would be redrawn from the same data.

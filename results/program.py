@@ -3,13 +3,17 @@
     python results/program.py --lane a     # on one core
     python results/program.py --lane b     # on the other, side by side
     python results/program.py --dry-run    # each sweep's runs still to go, and their core-hours
+    python results/program.py --lane a --deadline 21:50   # only runs that end by then
 
 A lane runs its sweeps one after another, each ``recipes/sweep.py --parallel 1``
 with the evaluation in place (``background_eval=false``: two lanes already
 fill the two cores), so the machine never holds more than two training
 processes. The same command continues an interrupted lane: finished runs are
 skipped and checkpointed ones resumed, and a sweep that extends its runs to
-more cycles resumes each from its last checkpoint. No run belongs to both
+more cycles resumes each from its last checkpoint. Checkpoints live on this
+machine only, so a session that ends mid-run loses that run's progress:
+``--deadline`` (``recipes/sweep.py``'s) starts only the runs that should end
+before the session does, and leaves the rest queued. No run belongs to both
 lanes, and every sweep is one the recipe accepts
 (``tests/test_program.py``). The sweeps follow the order of the issues that
 ask for them, but for the short probes of #17 that choose its budgets; ``results/README.md`` has each experiment's commands and
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,13 +164,28 @@ def main(argv=None) -> int:
     action = parser.add_mutually_exclusive_group(required=True)
     action.add_argument("--lane", choices=sorted(LANES), help="run this lane's sweeps in order")
     action.add_argument("--dry-run", action="store_true", help="both lanes' plans and costs")
+    parser.add_argument(
+        "--deadline", metavar="WHEN", help="start only the runs that should end by WHEN (21:50)"
+    )
     args = parser.parse_args(argv)
+    deadline = None
+    if args.deadline is not None:
+        try:
+            deadline = sweep.parse_deadline(args.deadline, datetime.now())
+        except ValueError as error:
+            parser.error(str(error))
+    extra = ["--dry-run"] if args.dry_run else []
+    if deadline is not None and not args.dry_run:
+        extra += ["--deadline", deadline.isoformat(timespec="seconds")]
     failed = []
     for lane in sorted(LANES) if args.dry_run else [args.lane]:
         for entry in LANES[lane]:
+            if deadline is not None and datetime.now() >= deadline:
+                print(f"lane {lane}: the deadline {deadline:%H:%M} has come, the rest waits")
+                break
             print(f"lane {lane}, issue #{entry.issue}: {entry.root}", flush=True)
             try:
-                sweep.main(entry.argv(*(["--dry-run"] if args.dry_run else [])))
+                sweep.main(entry.argv(*extra))
             except SystemExit as stop:  # a sweep with failed runs: the lane goes on
                 if stop.code:
                     failed.append(f"{entry.root}: {stop.code}")

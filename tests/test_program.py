@@ -5,6 +5,8 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
+
 from recipes.hgg import Config
 
 spec = importlib.util.spec_from_file_location(
@@ -39,3 +41,10 @@ def test_the_dry_run_plans_every_sweep_without_starting_any(capsys):
     assert out.count("lane b, issue #") == len(program.LANES["b"])
     assert out.count("core-hours") == len(program.LANES["a"]) + len(program.LANES["b"])
     assert {p for p in program.ROOT.joinpath("results").rglob("*") if p.is_dir()} == before
+
+
+def test_a_bad_deadline_is_refused_before_any_sweep(capsys):
+    with pytest.raises(SystemExit):
+        program.main(["--lane", "a", "--deadline", "tonight"])
+    out, err = capsys.readouterr()
+    assert "must be a time like" in err and "lane a" not in out

@@ -2,7 +2,9 @@
 
 import csv
 import json
+import os
 import sys
+from datetime import datetime, timedelta
 
 import pytest
 import yaml
@@ -188,6 +190,74 @@ def test_seconds_per_cycle_falls_back_without_a_measurement(tmp_path, monkeypatc
     )
     monkeypatch.setattr(sweep, "RESULTS_FILE", tmp_path / "results.json")
     assert sweep.seconds_per_cycle("HandReach") == 12.5
+
+
+def _logged_run(run_dir, method, cycle_times, budget):
+    """A run directory whose log says each cycle took ``cycle_times`` seconds."""
+    run_dir.mkdir(parents=True)
+    config = {"method": method, "prioritization": "none", "episodes": 50, "epochs": 1,
+              "cycles": budget, "checkpoint_every": 5}  # fmt: skip
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    rows = "".join(f"{i},{t}\n" for i, t in enumerate(cycle_times))
+    (run_dir / "progress.csv").write_text("cycle,cycle_time_s\n" + rows)
+
+
+def test_a_run_starts_only_if_it_should_end_by_the_deadline(tmp_path, capsys):
+    def command(method, seed, cycles):
+        return [sys.executable, "hgg.py", *sweep.METHODS[method], f"seed={seed}", "epochs=1",
+                f"cycles={cycles}"]  # fmt: skip
+
+    # Two finished HER runs: the later one (100 s a cycle, the median of its
+    # cycles) stands for this machine.
+    _logged_run(tmp_path / "her-s3", "her", [30.0, 30.0], budget=2)
+    _logged_run(tmp_path / "her-s0", "her", [10.0, 100.0, 100.0, 200.0], budget=4)
+    os.utime(tmp_path / "her-s3" / "progress.csv", (0, 0))
+    # An unfinished one with no checkpoint: it starts again, at its own 60 s a cycle.
+    _logged_run(tmp_path / "her-s1", "her", [60.0, 60.0], budget=40)
+    own = sweep.seconds_to_go(tmp_path / "her-s1", command("her", 1, 40))
+    sibling = sweep.seconds_to_go(tmp_path / "her-s2", command("her", 2, 5))
+    assert (own, sibling) == (40 * 60.0, 5 * 100.0)
+    # HGG has no measured sibling: the dry run's estimate.
+    hgg = command("hgg", 0, 5)
+    assert sweep.measured_seconds_per_cycle(tmp_path / "hgg-s0", hgg) is None
+    assert sweep.seconds_to_go(tmp_path / "hgg-s0", hgg) == pytest.approx(
+        sweep.core_hours(hgg) * 3600
+    )
+
+    queue = [
+        (tmp_path / "her-s1", command("her", 1, 40)),
+        (tmp_path / "her-s2", command("her", 2, 5)),
+    ]
+    now = datetime(2026, 12, 19, 20, 0)
+    picked = sweep.pop_next_fitting(queue, now + timedelta(seconds=1000), now)
+    assert picked[0] == tmp_path / "her-s2" and queue == []
+    assert f"left for later: {tmp_path / 'her-s1'} needs about 40 min" in capsys.readouterr().out
+    assert sweep.pop_next_fitting([(tmp_path / "her-s1", command("her", 1, 40))], None, now)
+
+
+def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, capsys):
+    soon = (datetime.now() + timedelta(minutes=2)).strftime("%Y-%m-%dT%H:%M:%S")
+    sweep.main(["--root", str(tmp_path), "--methods", "her", "--seeds", "0", "--deadline", soon,
+                "--", "epochs=1", "cycles=40"])  # fmt: skip
+    assert "left for later" in capsys.readouterr().out
+    assert not any(tmp_path.iterdir())  # no run directory, no figure
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [("tonight", "must be a time like"), ("2020-01-01T00:00", "has passed")],
+)
+def test_bad_deadlines_are_refused(text, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        sweep.main(["--root", str(tmp_path), "--deadline", text, "--", "cycles=1"])
+    assert message in capsys.readouterr().err
+    now = datetime(2026, 12, 19, 20, 0)
+    assert sweep.parse_deadline("21:50", now) == datetime(2026, 12, 19, 21, 50)
+    with pytest.raises(SystemExit):
+        sweep.main(
+            ["--root", str(tmp_path), "--engine", "ray", "--deadline", "23:59", "--", "cycles=1"]
+        )
+    assert "local engine only" in capsys.readouterr().err
 
 
 def test_a_failed_attempt_raises_with_the_end_of_its_log_and_the_next_one_resumes(tmp_path):
