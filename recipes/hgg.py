@@ -14,8 +14,9 @@ evaluated on the target distribution.
 
 Writes to ``out``: ``config.yaml``, ``progress.csv`` (one row per cycle),
 ``proposals.csv`` (exploration and target goals of every episode),
-``checkpoint.pt`` every ``checkpoint_every`` cycles, and the plots
-``success.png`` and ``goals.png``. Every key of :class:`Config` is documented
+``checkpoint.pt`` every ``checkpoint_every`` cycles, ``machine.yaml`` (the CPU's
+SIMD path and the package versions of each start: a run's figures repeat row
+for row only where these match), and the plots ``success.png`` and ``goals.png``. Every key of :class:`Config` is documented
 where it is defined and can be overridden as ``key=value``.
 """
 
@@ -385,11 +386,39 @@ RESUME_FREE = (
 RESUME_FIXED = tuple(f.name for f in dataclasses.fields(Config) if f.name not in RESUME_FREE)
 
 
+PACKAGES = ("torch", "torchrl", "tensordict", "mujoco", "gymnasium_robotics", "numpy")
+
+
+def machine_facts() -> dict:
+    """What a run's figures depend on beyond its config: the CPU kernels torch dispatches to
+    (AVX2 and AVX-512 round differently, so runs part in the 7th digit within a few cycles)
+    and the versions of the packages that compute them."""
+    import importlib.metadata
+    import platform
+
+    versions = {name: importlib.metadata.version(name.replace("_", "-")) for name in PACKAGES}
+    return {
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "versions": versions,
+    }
+
+
+def record_machine(out: Path, resume: bool) -> None:
+    """Writes ``machine.yaml``: one entry per start, a resumed run's appended to its earlier ones."""
+    path = out / "machine.yaml"
+    starts = yaml.safe_load(path.read_text())["starts"] if resume and path.exists() else []
+    starts.append({"started": time.strftime("%Y-%m-%dT%H:%M:%S"), **machine_facts()})
+    path.write_text(yaml.safe_dump({"starts": starts}, sort_keys=False))
+
+
 def train(cfg: Config) -> Path:
     check_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml.safe_dump(OmegaConf.to_container(cfg, resolve=True)))
+    record_machine(out, cfg.resume)
     torch.set_num_threads(cfg.threads)
     seed_everything(cfg.seed)
 

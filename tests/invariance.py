@@ -1,10 +1,14 @@
 """Short recipe runs whose figures must not change unless learning is meant to change.
 
-``tests/test_invariance.py`` compares them against ``tests/data/invariance_reference.json``.
-Each configuration is a short FetchPush-interval run across the end of the
+``tests/test_invariance.py`` compares them against the reference for this CPU's
+kernels, ``tests/data/invariance_reference_<capability>.json`` (``AVX512``,
+``AVX2``, ...: torch's SIMD path rounds differently on each, and the runs part
+within two cycles, so each kind of machine needs its own). Each configuration is a short FetchPush-interval run across the end of the
 warm-up (6 cycles of K=4 episodes, updates from cycle 3 on); the reference
 holds every column of progress.csv except the timings, and proposals.csv.
-Regenerate it only when a change is meant to alter learning, and say so:
+Regenerate them only when a change is meant to alter learning, and say so; a
+machine of a new kind adds its own reference, from a commit whose figures
+still match an existing one:
 
     .venv/bin/python tests/invariance.py
 """
@@ -16,6 +20,7 @@ import json
 import tempfile
 from pathlib import Path
 
+import torch
 from hydra import compose, initialize_config_dir
 
 from recipes import hgg
@@ -58,6 +63,12 @@ CONFIGS = {
 }
 
 
+def reference_path() -> Path:
+    """The reference file of this machine's kind of CPU kernels."""
+    capability = torch.backends.cpu.get_cpu_capability()
+    return Path(__file__).parent / "data" / f"invariance_reference_{capability}.json"
+
+
 def run_config(overrides: list[str], out: Path) -> Path:
     with initialize_config_dir(config_dir=str(RECIPES / "config"), version_base=None):
         cfg = compose(config_name="hgg", overrides=[*overrides, f"out={out}"])
@@ -78,9 +89,8 @@ def main() -> None:
                 proposals = list(csv.DictReader(f))
             reference[name] = {"overrides": overrides, "progress": progress, "proposals": proposals}
             print(name, [row["loss_value"] for row in progress])
-    (Path(__file__).parent / "data" / "invariance_reference.json").write_text(
-        json.dumps(reference, indent=1) + "\n"
-    )
+    reference_path().write_text(json.dumps(reference, indent=1) + "\n")
+    print(f"wrote {reference_path()}")
 
 
 if __name__ == "__main__":

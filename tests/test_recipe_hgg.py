@@ -63,6 +63,9 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
     assert saved["method"] == method and saved["episodes"] == 3
     for name in ("checkpoint.pt", "success.png", "goals.png"):
         assert (out / name).stat().st_size > 0
+    (start,) = yaml.safe_load((out / "machine.yaml").read_text())["starts"]
+    assert start["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert start["versions"]["torch"] == torch.__version__
     if method == "her":
         assert all(float(r["goal_distance"]) == 0.0 for r in progress)
 
@@ -85,6 +88,8 @@ def test_resume_continues_exactly(tmp_path, schedule):
     ):
         assert [r[key] for r in a] == [r[key] for r in b], key
     assert len(rows(resumed / "proposals.csv")) == 4 * 3
+    # The resumed run keeps the record of its first start and adds its own.
+    assert len(yaml.safe_load((resumed / "machine.yaml").read_text())["starts"]) == 2
     if schedule == "episode":
         with pytest.raises(ValueError, match="schedule: 'episode' -> 'cycle'"):
             hgg.check_config(config("cycles=5", "schedule=cycle", f"out={resumed}", "resume=true"))
