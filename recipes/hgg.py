@@ -16,7 +16,8 @@ Writes to ``out``: ``config.yaml``, ``progress.csv`` (one row per cycle),
 ``proposals.csv`` (exploration and target goals of every episode),
 ``checkpoint.pt`` every ``checkpoint_every`` cycles, ``machine.yaml`` (the CPU's
 SIMD path and the package versions of each start: a run's figures repeat row
-for row only where these match), and the plots ``success.png`` and ``goals.png``. Every key of :class:`Config` is documented
+for row only where these match), and the plots ``success.png`` and
+``goals.png``. Every key of :class:`Config` is documented
 where it is defined and can be overridden as ``key=value``.
 """
 
@@ -27,6 +28,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import Optional
 
@@ -390,9 +392,12 @@ PACKAGES = ("torch", "torchrl", "tensordict", "mujoco", "gymnasium_robotics", "n
 
 
 def machine_facts() -> dict:
-    """What a run's figures depend on beyond its config: the CPU kernels torch dispatches to
-    (AVX2 and AVX-512 round differently, so runs part in the 7th digit within a few cycles)
-    and the versions of the packages that compute them."""
+    """What a run's figures depend on beyond its config.
+
+    The CPU kernels torch dispatches to (AVX2 and AVX-512 round differently,
+    so the same run parts within a few cycles) and the
+    versions of the packages that compute them.
+    """
     import importlib.metadata
     import platform
 
@@ -406,10 +411,19 @@ def machine_facts() -> dict:
 
 
 def record_machine(out: Path, resume: bool) -> None:
-    """Writes ``machine.yaml``: one entry per start, a resumed run's appended to its earlier ones."""
+    """Writes ``machine.yaml``: one entry per start, a resumed run's after its earlier ones.
+
+    A resumed run that has no record (made before the recipe wrote one) gets an
+    entry saying its earlier starts are unknown, so that the file never reads
+    as if the whole run was made on this machine.
+    """
     path = out / "machine.yaml"
-    starts = yaml.safe_load(path.read_text())["starts"] if resume and path.exists() else []
-    starts.append({"started": time.strftime("%Y-%m-%dT%H:%M:%S"), **machine_facts()})
+    starts = []
+    if resume:
+        saved = yaml.safe_load(path.read_text()) if path.exists() else None
+        starts = (saved or {}).get("starts") or [{"started": "unknown: before machine.yaml"}]
+    started = datetime.now().astimezone().isoformat(timespec="seconds")
+    starts.append({"started": started, **machine_facts()})
     path.write_text(yaml.safe_dump({"starts": starts}, sort_keys=False))
 
 

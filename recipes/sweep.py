@@ -24,11 +24,13 @@ them to a Ray cluster instead; a run that fails or whose worker dies is retried
 and the core-hours of the cycles they have still to go (a resumed run counts its
 remaining cycles; a curriculum run adds its oracle's rollouts) without starting any.
 
-``--deadline WHEN`` (local engine) starts a run only if it should end by then,
-at the median seconds per cycle its own log or its root's finished runs of the
-same method and episodes measured (else the dry run's estimate): a run cut at a
-session's end loses its checkpoints with the machine, so the cores take the
-runs that fit and leave the others queued for the next sweep.
+``--deadline WHEN`` (local engine) starts a run only if it should end by then:
+a run cut at a session's end loses its checkpoints with the machine, so the
+cores take the runs that fit and leave the others queued for the next sweep.
+The estimate is measured on this machine's kind of CPU where it can be (the
+root's latest finished run with the same method, prioritisation and
+episodes; else the run's own cut start), else the dry run's, scaled by how
+much slower this kind ran the newest run it finished (``seconds_to_go``).
 """
 
 from __future__ import annotations
@@ -197,6 +199,7 @@ SECONDS_PER_CYCLE = {"Fetch": 21.0, "Hand": 30.0}
 # the rate of the curriculum oracle's rollouts, which come on top of a cycle.
 ORACLE_STEPS_PER_SECOND = 915.0
 RESULTS_FILE = Path(__file__).resolve().parents[1] / "benchmarks" / "results.json"
+RESULTS_DIR = Path(__file__).resolve().parents[1] / "results"
 
 
 def _measured() -> dict:
@@ -254,100 +257,170 @@ def core_hours(command: list[str], done_cycles: int = 0) -> float:
     return max(cycles, 0) * per_cycle * int(values.get("threads", 1)) / 3600
 
 
-def _cycle_times(run_dir: Path) -> list[float]:
+def _rows(run_dir: Path) -> list[dict]:
     path = run_dir / "progress.csv"
     if not path.exists():
         return []
     with open(path, newline="") as f:
-        return [float(row["cycle_time_s"]) for row in csv.DictReader(f) if row.get("cycle_time_s")]
+        return [row for row in csv.DictReader(f) if row.get("cycle_time_s")]
 
 
+def _median(values: list[float]) -> float:
+    return float(sorted(values)[len(values) // 2])
+
+
+def _update_cycle_times(rows: list[dict]) -> list[float]:
+    """The cycles that trained: the warm-up's are a fraction of their cost."""
+    return [float(r["cycle_time_s"]) for r in rows if r.get("loss_value", "nan") != "nan"]
+
+
+# benchmarks/results.json was measured on an AVX-512 machine, as was every run made
+# before the recipe wrote machine.yaml.
+BENCHMARK_CPU = "AVX512"
+# Per run, beyond its cycles: the process start, env building, checkpoints and final
+# plots (cycle_time_s leaves them out), and a margin for a neighbour's load.
+STARTUP_SECONDS = 60.0
+MARGIN = 1.1
 # The settings that set a cycle's cost, beyond the task (every run of a root has one task).
 COST_KEYS = ("method", "prioritization", "episodes")
 
 
-def measured_seconds_per_cycle(run_dir: Path, command: list[str]) -> float | None:
-    """The median ``cycle_time_s`` of the run's own log, else of its root's latest finished run alike.
+def _last_start(run_dir: Path) -> dict:
+    path = run_dir / "machine.yaml"
+    saved = yaml.safe_load(path.read_text()) if path.exists() else None
+    starts = (saved or {}).get("starts") or []
+    return starts[-1] if starts else {}
 
-    "Alike" means the same method, prioritisation and episodes per cycle as
-    ``command``; ``None`` when neither has a measurement. Sessions get machines
-    of different speeds, so the latest sibling, most likely run on this
-    machine, stands for them all.
-    """
-    times = _cycle_times(run_dir)
-    if not times and run_dir.parent.exists():
-        from recipes.hgg import Config
 
-        defaults = Config()
-        wanted = {k: _values(command).get(k, str(getattr(defaults, k))) for k in COST_KEYS}
-        alike = [
-            sibling
-            for sibling in finished_runs(run_dir.parent)
-            if all(
-                str(yaml.safe_load((sibling / "config.yaml").read_text()).get(k)) == wanted[k]
-                for k in COST_KEYS
-            )
-        ]
-        if alike:
-            latest = max(alike, key=lambda sibling: (sibling / "progress.csv").stat().st_mtime)
-            times = _cycle_times(latest)
-    return float(sorted(times)[len(times) // 2]) if times else None
+def run_cpu(run_dir: Path) -> str:
+    """The CPU kernels of a run's latest start (its ``machine.yaml``; AVX512 before that file)."""
+    return _last_start(run_dir).get("cpu_capability", BENCHMARK_CPU)
+
+
+def this_cpu() -> str:
+    import torch
+
+    return torch.backends.cpu.get_cpu_capability()
+
+
+def alike_sibling(run_dir: Path, command: list[str], cpu: str) -> Path | None:
+    """The root's latest finished run made on ``cpu`` with ``command``'s method,
+    prioritisation and episodes per cycle (latest by ``machine.yaml``'s last start)."""
+    if not run_dir.parent.exists():
+        return None
+    from recipes.hgg import Config
+
+    defaults = Config()
+    wanted = {k: _values(command).get(k, str(getattr(defaults, k))) for k in COST_KEYS}
+    alike = [
+        sibling
+        for sibling in finished_runs(run_dir.parent)
+        if sibling != run_dir
+        and run_cpu(sibling) == cpu
+        and all(
+            str(yaml.safe_load((sibling / "config.yaml").read_text()).get(k)) == wanted[k]
+            for k in COST_KEYS
+        )
+    ]
+    return max(alike, key=lambda r: (str(_last_start(r).get("started", "")), r.name), default=None)
+
+
+def speed_factor(roots: list[Path], cpu: str) -> float:
+    """This CPU kind's update cycles over the benchmark's figure: from the newest finished run
+    of this kind in ``roots``, 1 for the benchmark's own kind or none found."""
+    if cpu == BENCHMARK_CPU:
+        return 1.0
+    runs = [
+        run_dir
+        for root in roots
+        if root.is_dir()
+        for run_dir in finished_runs(root)
+        if run_cpu(run_dir) == cpu and _update_cycle_times(_rows(run_dir))
+    ]
+    if not runs:
+        print(f"no finished run on {cpu} yet: estimates at the {BENCHMARK_CPU} benchmark's speed")
+        return 1.0
+    newest = max(runs, key=lambda r: str(_last_start(r).get("started", "")))
+    config = yaml.safe_load((newest / "config.yaml").read_text())
+    command = ["", "", *(f"{k}={v}" for k, v in config.items())]
+    benchmark = core_hours(command) * 3600 / expected_cycles(command[2:])
+    return _median(_update_cycle_times(_rows(newest))) / benchmark
 
 
 def seconds_to_go(run_dir: Path, command: list[str]) -> float:
-    """Wall-clock seconds a run needs to end, from the cycles it keeps when it starts."""
-    done = resumed_cycles(run_dir)
-    per_cycle = measured_seconds_per_cycle(run_dir, command)
-    if per_cycle is None:
+    """Wall-clock seconds a run needs to end, from the cycles it keeps when it starts.
+
+    Measured on this machine's CPU kind where possible: the cycles ``done..total``
+    of the root's latest finished run alike (:func:`alike_sibling`), else the
+    run's own earlier start's trained cycles, else the dry run's estimate scaled
+    by :func:`speed_factor`; plus :data:`STARTUP_SECONDS`, times :data:`MARGIN`.
+    """
+    done, total = resumed_cycles(run_dir), expected_cycles(command[2:])
+    cpu = this_cpu()
+    own = _update_cycle_times(_rows(run_dir)) if run_cpu(run_dir) == cpu else []
+    if (sibling := alike_sibling(run_dir, command, cpu)) is not None:
+        rows = _rows(sibling)
+        times = [float(r["cycle_time_s"]) for r in rows][done:total]
+        # A sibling with fewer cycles than this run's budget: the rest at its trained pace.
+        times += [_median(_update_cycle_times(rows))] * (total - done - len(times))
+        seconds = sum(times)
+    elif own:
+        seconds = (total - done) * _median(own)
+    else:
         threads = int(_values(command).get("threads", 1))
-        return core_hours(command, done) * 3600 / threads
-    return max(expected_cycles(command[2:]) - done, 0) * per_cycle
+        seconds = core_hours(command, done) * 3600 / threads
+        # This sweep's root and the project's experiments: where runs of this kind are.
+        roots = [run_dir.parent, *(sorted(RESULTS_DIR.iterdir()) if RESULTS_DIR.exists() else [])]
+        seconds *= speed_factor(roots, cpu)
+    return (STARTUP_SECONDS + seconds) * MARGIN if total > done else 0.0
+
+
+DEADLINE_FORMS = "a time like 21:50, or 2026-12-20T01:00 for one after midnight"
 
 
 def parse_deadline(text: str, now: datetime) -> datetime:
-    """``YYYY-MM-DDTHH:MM`` or ``HH:MM`` (today), in the machine's local time, after ``now``."""
+    """``HH:MM`` (today) or ``YYYY-MM-DDTHH:MM[:SS][+HH:MM]``, as the machine's local time."""
     try:
-        when = datetime.fromisoformat(text)
-    except ValueError:
-        try:
+        if "T" in text:
+            when = datetime.fromisoformat(text)
+            if when.tzinfo is not None:
+                when = when.astimezone().replace(tzinfo=None)
+        elif len(text) == 5 and text[2] == ":":
             when = datetime.combine(now.date(), clock_time.fromisoformat(text))
-        except ValueError:
-            raise ValueError(
-                f"--deadline must be a time like 2026-12-19T21:50 or 21:50, got {text!r}"
-            ) from None
+        else:
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"--deadline must be {DEADLINE_FORMS}, got {text!r}") from None
     if when <= now:
-        raise ValueError(f"--deadline {text!r} has passed (it is now {now:%Y-%m-%d %H:%M})")
+        raise ValueError(
+            f"--deadline {text!r} has passed (it is now {now:%Y-%m-%d %H:%M}); "
+            f"give {DEADLINE_FORMS}"
+        )
     return when
 
 
 def pop_next_fitting(queue, deadline: datetime | None, now: datetime):
-    """Removes and returns the first queued run that ends by ``deadline`` (``None`` if none does).
+    """Removes and returns the first queued run that should end by ``deadline``, else ``None``.
 
-    Runs that cannot end in time are dropped from the queue: time only runs out.
+    Runs that do not fit stay queued: a run that ends meanwhile can bring a
+    measurement that makes them fit.
     """
-    while queue:
-        run_dir, command = queue.pop(0)
-        if deadline is None:
-            return run_dir, command
-        needed = seconds_to_go(run_dir, command)
-        if (deadline - now).total_seconds() >= needed:
-            return run_dir, command
-        print(
-            f"left for later: {run_dir} needs about {needed / 60:.0f} min, "
-            f"the deadline is in {(deadline - now).total_seconds() / 60:.0f} min",
-            flush=True,
-        )
+    for index, (run_dir, command) in enumerate(queue):
+        if deadline is None or seconds_to_go(run_dir, command) <= (deadline - now).total_seconds():
+            return queue.pop(index)
     return None
 
 
 def run_local(queue, parallel: int, deadline: datetime | None = None):
     """Runs the queue as subprocesses, ``parallel`` at a time; returns ``(started, failed)`` runs.
 
-    With a ``deadline``, a run starts only if it should end by then (``seconds_to_go``).
+    With a ``deadline``, a run starts only if it should end by then
+    (:func:`seconds_to_go`); the runs left at the end are printed, still to go.
     """
     queue, running, started, failed = list(queue), [], [], []
-    while queue or running:
-        while queue and len(running) < parallel:
+    look = True  # a free slot looks for a run again only once a run has ended
+    while queue and (running or look):
+        while look and len(running) < parallel:
             if (picked := pop_next_fitting(queue, deadline, datetime.now())) is None:
                 break
             run_dir, command = picked
@@ -359,17 +432,34 @@ def run_local(queue, parallel: int, deadline: datetime | None = None):
                 with_resume(run_dir, command), stdout=log, stderr=subprocess.STDOUT
             )
             running.append((run_dir, process, log))
+        look = False
         time.sleep(5)
-        for entry in list(running):
-            run_dir, process, log = entry
-            if process.poll() is not None:
-                log.close()
-                running.remove(entry)
-                status = "finished" if process.returncode == 0 else f"FAILED ({process.returncode})"
-                if process.returncode != 0:
-                    failed.append(run_dir)
-                print(f"{status}: {run_dir}", flush=True)
+        look = _reap(running, failed)
+    while running:
+        time.sleep(5)
+        _reap(running, failed)
+    if deadline is not None:
+        left = (deadline - datetime.now()).total_seconds() / 60
+        for run_dir, command in queue:
+            needed = seconds_to_go(run_dir, command) / 60
+            print(f"left for later: {run_dir} needs about {needed:.0f} min, {left:.0f} are left")
     return started, failed
+
+
+def _reap(running, failed) -> bool:
+    """Removes the runs that ended from ``running``; whether any did."""
+    ended = False
+    for entry in list(running):
+        run_dir, process, log = entry
+        if process.poll() is not None:
+            log.close()
+            running.remove(entry)
+            ended = True
+            status = "finished" if process.returncode == 0 else f"FAILED ({process.returncode})"
+            if process.returncode != 0:
+                failed.append(run_dir)
+            print(f"{status}: {run_dir}", flush=True)
+    return ended
 
 
 def run_on_ray(queue, address: str | None, threads: int, retries: int) -> list[Path]:
@@ -432,7 +522,7 @@ def main(argv=None):
     parser.add_argument(
         "--deadline",
         metavar="WHEN",
-        help="local engine: start only the runs that should end by WHEN (2026-12-19T21:50 or 21:50)",
+        help="local engine: start only the runs that should end by WHEN (21:50, 2026-12-20T01:00)",
     )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. epochs=1 cycles=40")
     args = parser.parse_args(argv)
@@ -445,6 +535,8 @@ def main(argv=None):
     if args.deadline is not None:
         if engine == "ray":
             parser.error("--deadline works with the local engine only")
+        if args.dry_run:
+            parser.error("--deadline starts runs; --dry-run starts none: give one of them")
         try:
             deadline = parse_deadline(args.deadline, datetime.now())
         except ValueError as error:

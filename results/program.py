@@ -16,8 +16,8 @@ machine only, so a session that ends mid-run loses that run's progress:
 before the session does, and leaves the rest queued. No run belongs to both
 lanes, and every sweep is one the recipe accepts
 (``tests/test_program.py``). The sweeps follow the order of the issues that
-ask for them, but for the short probes of #17 that choose its budgets; ``results/README.md`` has each experiment's commands and
-results.
+ask for them, but for the short probes of #17 that choose its budgets;
+``results/README.md`` has each experiment's commands and results.
 """
 
 from __future__ import annotations
@@ -170,17 +170,20 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     deadline = None
     if args.deadline is not None:
+        if args.dry_run:
+            parser.error("--deadline starts runs; --dry-run starts none: give one of them")
         try:
             deadline = sweep.parse_deadline(args.deadline, datetime.now())
         except ValueError as error:
             parser.error(str(error))
     extra = ["--dry-run"] if args.dry_run else []
-    if deadline is not None and not args.dry_run:
+    if deadline is not None:
         extra += ["--deadline", deadline.isoformat(timespec="seconds")]
     failed = []
     for lane in sorted(LANES) if args.dry_run else [args.lane]:
         for entry in LANES[lane]:
-            if deadline is not None and datetime.now() >= deadline:
+            # Under a minute left: no run fits, and the sweep would refuse a passed deadline.
+            if deadline is not None and (deadline - datetime.now()).total_seconds() < 60:
                 print(f"lane {lane}: the deadline {deadline:%H:%M} has come, the rest waits")
                 break
             print(f"lane {lane}, issue #{entry.issue}: {entry.root}", flush=True)

@@ -3,20 +3,25 @@
 ``tests/test_invariance.py`` compares them against the reference for this CPU's
 kernels, ``tests/data/invariance_reference_<capability>.json`` (``AVX512``,
 ``AVX2``, ...: torch's SIMD path rounds differently on each, and the runs part
-within two cycles, so each kind of machine needs its own). Each configuration is a short FetchPush-interval run across the end of the
-warm-up (6 cycles of K=4 episodes, updates from cycle 3 on); the reference
+by up to 1.2e-4 relative within six cycles, so each kind of machine needs its
+own). Each configuration is a short FetchPush-interval run across the end of
+the warm-up (6 cycles of K=4 episodes, updates from cycle 3 on); the reference
 holds every column of progress.csv except the timings, and proposals.csv.
 Regenerate them only when a change is meant to alter learning, and say so; a
 machine of a new kind adds its own reference, from a commit whose figures
 still match an existing one:
 
     .venv/bin/python tests/invariance.py
+    .venv/bin/python tests/invariance.py --compare   # how far the stored references differ
 """
 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
+import math
+import sys
 import tempfile
 from pathlib import Path
 
@@ -75,6 +80,35 @@ def run_config(overrides: list[str], out: Path) -> Path:
     return hgg.train(cfg)
 
 
+def reference_gap(a: dict, b: dict) -> tuple[int, int, float]:
+    """Of two references' nonzero numeric progress figures: how many differ, of how many,
+    and the largest relative difference."""
+    differing, total, largest = 0, 0, 0.0
+    for name in a:
+        for row_a, row_b in zip(a[name]["progress"], b[name]["progress"], strict=True):
+            for key in row_a.keys() & row_b.keys():  # columns both were made with
+                x, y = float(row_a[key]), float(row_b[key])
+                if math.isnan(x) or x == 0.0:
+                    continue
+                total += 1
+                gap = abs(x - y) / abs(x)
+                differing += gap > 0
+                largest = max(largest, gap)
+    return differing, total, largest
+
+
+def compare() -> None:
+    paths = sorted((Path(__file__).parent / "data").glob("invariance_reference_*.json"))
+    references = {path.name: json.loads(path.read_text()) for path in paths}
+    for (name_a, a), (name_b, b) in itertools.combinations(references.items(), 2):
+        differing, total, largest = reference_gap(a, b)
+        print(
+            f"{name_a} vs {name_b}: {differing} of {total} nonzero figures differ, "
+            f"by up to {largest:.2g} relative; proposals equal: "
+            f"{all(a[k]['proposals'] == b[k]['proposals'] for k in a)}"
+        )
+
+
 def main() -> None:
     reference = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,4 +128,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    compare() if sys.argv[1:] == ["--compare"] else main()

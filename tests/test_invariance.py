@@ -4,8 +4,9 @@ The references (``tests/data/invariance_reference_<capability>.json``, one per
 kind of CPU kernels torch dispatches to) are made by ``tests/invariance.py``; a
 change meant to alter learning regenerates them and says so, any other change
 must leave every column equal. On a CPU kind with no reference the check is
-skipped, naming the kind: its figures differ from every stored one in the 7th
-digit, which says nothing about the code.
+skipped, naming the kind: its figures would differ from every stored one by
+rounding (up to 1.2e-4 relative between AVX2 and AVX-512), which says nothing
+about the code.
 """
 
 import csv
@@ -13,7 +14,7 @@ import json
 from pathlib import Path
 
 import pytest
-from invariance import CONFIGS, TIMING_COLUMNS, reference_path, run_config
+from invariance import CONFIGS, TIMING_COLUMNS, reference_gap, reference_path, run_config
 
 # Progress columns newer than the reference.
 ADDED_COLUMNS = ("task_set_distance", "oracle_env_steps", "curriculum_accepted")
@@ -25,11 +26,19 @@ def read_rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def test_every_reference_covers_every_configuration():
+def test_every_reference_covers_every_configuration_and_they_agree_but_for_rounding():
     paths = sorted((Path(__file__).parent / "data").glob("invariance_reference_*.json"))
     assert paths, "no invariance reference at all"
-    for path in paths:
-        assert sorted(json.loads(path.read_text())) == sorted(CONFIGS), path.name
+    references = [json.loads(path.read_text()) for path in paths]
+    for path, reference in zip(paths, references, strict=True):
+        assert sorted(reference) == sorted(CONFIGS), path.name
+    # A reference regenerated for one kind after a change to learning, and not for
+    # the others, parts from them by far more than rounding.
+    first = references[0]
+    for path, other in zip(paths[1:], references[1:], strict=True):
+        _, _, largest = reference_gap(first, other)
+        assert largest < 1e-3, (paths[0].name, path.name, largest)
+        assert all(first[k]["proposals"] == other[k]["proposals"] for k in CONFIGS), path.name
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))

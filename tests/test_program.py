@@ -3,6 +3,7 @@
 import dataclasses
 import importlib.util
 import sys
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import pytest
@@ -48,3 +49,10 @@ def test_a_bad_deadline_is_refused_before_any_sweep(capsys):
         program.main(["--lane", "a", "--deadline", "tonight"])
     out, err = capsys.readouterr()
     assert "must be a time like" in err and "lane a" not in out
+
+
+def test_a_lane_whose_deadline_has_come_starts_no_sweep(capsys):
+    soon = (datetime.now() + timedelta(seconds=30)).strftime("%Y-%m-%dT%H:%M:%S")
+    assert program.main(["--lane", "a", "--deadline", soon]) == 0
+    out = capsys.readouterr().out
+    assert "lane a: the deadline" in out and "has come" in out and "issue #" not in out

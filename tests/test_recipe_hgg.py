@@ -70,6 +70,19 @@ def test_smoke_run_writes_everything(tmp_path, method, prioritization):
         assert all(float(r["goal_distance"]) == 0.0 for r in progress)
 
 
+def test_the_machine_record_keeps_every_start_of_a_resumed_run(tmp_path):
+    def starts():
+        return yaml.safe_load((tmp_path / "machine.yaml").read_text())["starts"]
+
+    # A run from before the record: its earlier starts are unknown, not this machine's.
+    hgg.record_machine(tmp_path, resume=True)
+    assert [s["started"].startswith("unknown") for s in starts()] == [True, False]
+    hgg.record_machine(tmp_path, resume=True)
+    assert len(starts()) == 3 and starts()[-1]["machine"]
+    hgg.record_machine(tmp_path, resume=False)  # a fresh start begins its log again
+    assert len(starts()) == 1
+
+
 @pytest.mark.parametrize("schedule", ["cycle", "episode"])
 def test_resume_continues_exactly(tmp_path, schedule):
     common = ("checkpoint_every=1", "plots=false", f"schedule={schedule}")

@@ -2,7 +2,6 @@
 
 import csv
 import json
-import os
 import sys
 from datetime import datetime, timedelta
 
@@ -192,50 +191,118 @@ def test_seconds_per_cycle_falls_back_without_a_measurement(tmp_path, monkeypatc
     assert sweep.seconds_per_cycle("HandReach") == 12.5
 
 
-def _logged_run(run_dir, method, cycle_times, budget):
-    """A run directory whose log says each cycle took ``cycle_times`` seconds."""
+def _logged_run(run_dir, method, times, budget, *, cpu="AVX2", started="2026-12-19T10:00:00",
+                prioritization="none", episodes=50, warmup=1):  # fmt: skip
+    """A run directory whose log says each cycle took ``times`` seconds, the first
+    ``warmup`` without updates; ``cpu=None`` leaves out ``machine.yaml`` (an older run)."""
     run_dir.mkdir(parents=True)
-    config = {"method": method, "prioritization": "none", "episodes": 50, "epochs": 1,
-              "cycles": budget, "checkpoint_every": 5}  # fmt: skip
+    config = {"method": method, "prioritization": prioritization, "episodes": episodes,
+              "epochs": 1, "cycles": budget, "checkpoint_every": 2}  # fmt: skip
     (run_dir / "config.yaml").write_text(yaml.safe_dump(config))
-    rows = "".join(f"{i},{t}\n" for i, t in enumerate(cycle_times))
-    (run_dir / "progress.csv").write_text("cycle,cycle_time_s\n" + rows)
+    rows = "".join(f"{i},{'nan' if i < warmup else 0.1},{t}\n" for i, t in enumerate(times))
+    (run_dir / "progress.csv").write_text("cycle,loss_value,cycle_time_s\n" + rows)
+    if cpu is not None:
+        start = {"started": started, "cpu_capability": cpu}
+        (run_dir / "machine.yaml").write_text(yaml.safe_dump({"starts": [start]}))
 
 
-def test_a_run_starts_only_if_it_should_end_by_the_deadline(tmp_path, capsys):
-    def command(method, seed, cycles):
-        return [sys.executable, "hgg.py", *sweep.METHODS[method], f"seed={seed}", "epochs=1",
-                f"cycles={cycles}"]  # fmt: skip
+def _command(method, seed, cycles):
+    return [sys.executable, "hgg.py", *sweep.METHODS[method], f"seed={seed}", "epochs=1",
+            f"cycles={cycles}"]  # fmt: skip
 
-    # Two finished HER runs: the later one (100 s a cycle, the median of its
-    # cycles) stands for this machine.
-    _logged_run(tmp_path / "her-s3", "her", [30.0, 30.0], budget=2)
-    _logged_run(tmp_path / "her-s0", "her", [10.0, 100.0, 100.0, 200.0], budget=4)
-    os.utime(tmp_path / "her-s3" / "progress.csv", (0, 0))
-    # An unfinished one with no checkpoint: it starts again, at its own 60 s a cycle.
-    _logged_run(tmp_path / "her-s1", "her", [60.0, 60.0], budget=40)
-    own = sweep.seconds_to_go(tmp_path / "her-s1", command("her", 1, 40))
-    sibling = sweep.seconds_to_go(tmp_path / "her-s2", command("her", 2, 5))
-    assert (own, sibling) == (40 * 60.0, 5 * 100.0)
-    # HGG has no measured sibling: the dry run's estimate.
-    hgg = command("hgg", 0, 5)
-    assert sweep.measured_seconds_per_cycle(tmp_path / "hgg-s0", hgg) is None
-    assert sweep.seconds_to_go(tmp_path / "hgg-s0", hgg) == pytest.approx(
-        sweep.core_hours(hgg) * 3600
+
+def _with_overhead(seconds):
+    return (sweep.STARTUP_SECONDS + seconds) * sweep.MARGIN
+
+
+@pytest.fixture
+def measured_root(tmp_path, monkeypatch):
+    """A sweep root on an AVX2 machine whose finished HER runs were timed on several kinds."""
+    monkeypatch.setattr(sweep, "this_cpu", lambda: "AVX2")
+    monkeypatch.setattr(sweep, "RESULTS_DIR", tmp_path / "no-results")
+    root = tmp_path / "results" / "sweep"
+    # The latest finished HER run of this kind: 10 s warm-up, then 100, 100, 200 s.
+    _logged_run(root / "her-s0", "her", [10.0, 100.0, 100.0, 200.0], 4)
+    # Older, of another CPU kind, or of other settings: not this machine's HER figure.
+    _logged_run(root / "her-s3", "her", [30.0] * 4, 4, started="2026-12-19T09:00:00")
+    _logged_run(root / "her-s4", "her", [1.0] * 4, 4, cpu="AVX512", started="2026-12-19T12:00:00")
+    _logged_run(root / "her-s8", "her", [1.0] * 4, 4, cpu=None)
+    assert [sweep.run_cpu(root / n) for n in ("her-s0", "her-s8")] == ["AVX2", "AVX512"]
+    _logged_run(root / "her-s5", "her", [1.0] * 4, 4, episodes=25, started="2026-12-19T10:30:00")
+    _logged_run(root / "her-s6", "her", [1.0] * 4, 4, prioritization="energy",
+                started="2026-12-19T11:00:00")  # fmt: skip
+    return root
+
+
+def test_the_time_a_run_needs_is_measured_on_this_kind_of_cpu(measured_root):
+    root = measured_root
+    # A new run of the same budget takes its sibling's cycles, warm-up included.
+    assert sweep.seconds_to_go(root / "her-s2", _command("her", 2, 4)) == _with_overhead(410.0)
+    # A longer budget: the sibling's cycles, then its trained pace (median 100 s).
+    assert sweep.seconds_to_go(root / "her-s7", _command("her", 7, 10)) == _with_overhead(
+        410.0 + 6 * 100.0
+    )
+    # A run resumed after 2 of 4 cycles (its checkpoint holds them) needs the last two.
+    _logged_run(root / "her-s1", "her", [5.0, 60.0], 4)
+    (root / "her-s1" / "checkpoint.pt").touch()
+    assert sweep.resumed_cycles(root / "her-s1") == 2
+    assert sweep.seconds_to_go(root / "her-s1", _command("her", 1, 4)) == _with_overhead(300.0)
+    # No sibling alike: the run's own cut start on this kind, its trained cycles only.
+    _logged_run(root / "hgg+ebp-s0", "hgg", [5.0, 60.0, 70.0, 80.0], 10, prioritization="energy")
+    assert sweep.seconds_to_go(root / "hgg+ebp-s0", _command("hgg+ebp", 0, 10)) == _with_overhead(
+        10 * 70.0
+    )
+    # Nothing measured: the dry run's estimate, scaled by how much slower this kind
+    # ran the newest run it finished, whatever its settings (her-s6: 1 s a trained cycle).
+    hgg = _command("hgg", 0, 5)
+    factor = 1.0 / sweep.seconds_per_cycle("FetchPush")
+    assert sweep.speed_factor([root], "AVX2") == pytest.approx(factor)
+    assert sweep.speed_factor([root], sweep.BENCHMARK_CPU) == 1.0
+    assert sweep.seconds_to_go(root / "hgg-s0", hgg) == pytest.approx(
+        _with_overhead(sweep.core_hours(hgg) * 3600 * factor)
     )
 
-    queue = [
-        (tmp_path / "her-s1", command("her", 1, 40)),
-        (tmp_path / "her-s2", command("her", 2, 5)),
-    ]
+
+def test_a_run_starts_only_if_it_should_end_by_the_deadline(measured_root, monkeypatch, capsys):
+    root = measured_root
+    long_run, short_run = (
+        (root / "her-s7", _command("her", 7, 40)),
+        (root / "her-s2", _command("her", 2, 4)),
+    )
     now = datetime(2026, 12, 19, 20, 0)
-    picked = sweep.pop_next_fitting(queue, now + timedelta(seconds=1000), now)
-    assert picked[0] == tmp_path / "her-s2" and queue == []
-    assert f"left for later: {tmp_path / 'her-s1'} needs about 40 min" in capsys.readouterr().out
-    assert sweep.pop_next_fitting([(tmp_path / "her-s1", command("her", 1, 40))], None, now)
+    queue = [long_run, short_run]
+    assert sweep.pop_next_fitting(queue, now + timedelta(seconds=1000), now) == short_run
+    assert queue == [long_run]  # kept: a measurement that comes later may make it fit
+    assert sweep.pop_next_fitting(queue, now + timedelta(seconds=1000), now) is None
+    assert sweep.pop_next_fitting(queue, None, now) == long_run
+
+    launched = []
+
+    class Ended:
+        returncode = 0
+
+        def __init__(self, command, **_):
+            launched.append(command)
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(sweep.subprocess, "Popen", Ended)
+    monkeypatch.setattr(sweep.time, "sleep", lambda _: None)
+    started, failed = sweep.run_local(
+        [long_run, short_run], 1, datetime.now() + timedelta(seconds=1000)
+    )
+    assert (started, failed) == ([root / "her-s2"], [])
+    assert [command[-1] for command in launched] == ["cycles=4"]
+    assert f"left for later: {root / 'her-s7'} needs about 75 min" in capsys.readouterr().out
 
 
-def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, capsys):
+def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, monkeypatch, capsys):
+    def refuse(*_, **__):
+        raise AssertionError("a run was started")
+
+    monkeypatch.setattr(sweep.subprocess, "Popen", refuse)
+    monkeypatch.setattr(sweep, "RESULTS_DIR", tmp_path / "no-results")
     soon = (datetime.now() + timedelta(minutes=2)).strftime("%Y-%m-%dT%H:%M:%S")
     sweep.main(["--root", str(tmp_path), "--methods", "her", "--seeds", "0", "--deadline", soon,
                 "--", "epochs=1", "cycles=40"])  # fmt: skip
@@ -245,19 +312,39 @@ def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, capsys
 
 @pytest.mark.parametrize(
     ("text", "message"),
-    [("tonight", "must be a time like"), ("2020-01-01T00:00", "has passed")],
+    [
+        ("tonight", "must be a time like 21:50"),
+        ("21", "must be a time like 21:50"),
+        ("2150", "must be a time like 21:50"),
+        ("2026-12-20", "must be a time like 21:50"),
+        ("2020-01-01T00:00", "has passed"),
+    ],
 )
 def test_bad_deadlines_are_refused(text, message, tmp_path, capsys):
     with pytest.raises(SystemExit):
         sweep.main(["--root", str(tmp_path), "--deadline", text, "--", "cycles=1"])
     assert message in capsys.readouterr().err
+
+
+def test_deadline_forms():
     now = datetime(2026, 12, 19, 20, 0)
     assert sweep.parse_deadline("21:50", now) == datetime(2026, 12, 19, 21, 50)
+    assert sweep.parse_deadline("2026-12-20T01:00", now) == datetime(2026, 12, 20, 1, 0)
+    # An offset is read as that instant, in the machine's local time.
+    aware = datetime(2026, 12, 20, 1, 0).astimezone()
+    assert sweep.parse_deadline(aware.isoformat(), now) == datetime(2026, 12, 20, 1, 0)
+    with pytest.raises(ValueError, match="2026-12-20T01:00 for one after midnight"):
+        sweep.parse_deadline("01:00", now)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--engine", "ray"], "local engine only"), (["--dry-run"], "give one of them")],
+)
+def test_a_deadline_needs_the_local_engine_and_a_real_run(extra, message, tmp_path, capsys):
     with pytest.raises(SystemExit):
-        sweep.main(
-            ["--root", str(tmp_path), "--engine", "ray", "--deadline", "23:59", "--", "cycles=1"]
-        )
-    assert "local engine only" in capsys.readouterr().err
+        sweep.main(["--root", str(tmp_path), *extra, "--deadline", "23:59", "--", "cycles=1"])
+    assert message in capsys.readouterr().err
 
 
 def test_a_failed_attempt_raises_with_the_end_of_its_log_and_the_next_one_resumes(tmp_path):
