@@ -149,6 +149,8 @@ def finished_runs(root: Path) -> list[Path]:
     Runs still in flight (another sweep's, or one this sweep could not finish)
     are left out, so a figure never mixes full curves with partial ones.
     """
+    if not root.is_dir():  # a sweep whose deadline let no run start has made no root
+        return []
     return [
         run_dir
         for run_dir in sorted(root.iterdir())

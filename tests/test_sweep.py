@@ -304,10 +304,11 @@ def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, monkey
     monkeypatch.setattr(sweep.subprocess, "Popen", refuse)
     monkeypatch.setattr(sweep, "RESULTS_DIR", tmp_path / "no-results")
     soon = (datetime.now() + timedelta(minutes=2)).strftime("%Y-%m-%dT%H:%M:%S")
-    sweep.main(["--root", str(tmp_path), "--methods", "her", "--seeds", "0", "--deadline", soon,
+    root = tmp_path / "new-root"
+    sweep.main(["--root", str(root), "--methods", "her", "--seeds", "0", "--deadline", soon,
                 "--", "epochs=1", "cycles=40"])  # fmt: skip
     assert "left for later" in capsys.readouterr().out
-    assert not any(tmp_path.iterdir())  # no run directory, no figure
+    assert not root.exists()  # no run directory, no figure
 
 
 @pytest.mark.parametrize(
