@@ -312,8 +312,8 @@ def alike_sibling(run_dir: Path, command: list[str], cpu: str) -> Path | None:
         return None
     from recipes.hgg import Config
 
-    defaults = Config()
-    wanted = {k: _values(command).get(k, str(getattr(defaults, k))) for k in COST_KEYS}
+    defaults, values = Config(), _values(command)
+    wanted = {k: values.get(k, str(getattr(defaults, k))) for k in COST_KEYS}
     alike = [
         sibling
         for sibling in finished_runs(run_dir.parent)
