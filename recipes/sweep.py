@@ -31,6 +31,10 @@ The estimate is measured on this machine's kind of CPU where it can be (the
 root's latest finished run with the same method, prioritisation and
 episodes; else the run's own cut start), else the dry run's, scaled by how
 much slower this kind ran the newest run it finished (``seconds_to_go``).
+``--stop-at WHEN`` is for a run longer than any session: it starts the runs
+whatever their length and stops those still going at WHEN, each keeping its
+last checkpoint (``checkpoint_every=1`` loses the least), so that the same
+command continues them in the next session if the machine keeps their files.
 """
 
 from __future__ import annotations
@@ -380,7 +384,7 @@ def seconds_to_go(run_dir: Path, command: list[str]) -> float:
 DEADLINE_FORMS = "a time like 21:50, or 2026-12-20T01:00 for one after midnight"
 
 
-def parse_deadline(text: str, now: datetime) -> datetime:
+def parse_deadline(text: str, now: datetime, option: str = "--deadline") -> datetime:
     """``HH:MM`` (today) or ``YYYY-MM-DDTHH:MM[:SS][+HH:MM]``, as the machine's local time."""
     try:
         if "T" in text:
@@ -392,11 +396,10 @@ def parse_deadline(text: str, now: datetime) -> datetime:
         else:
             raise ValueError
     except ValueError:
-        raise ValueError(f"--deadline must be {DEADLINE_FORMS}, got {text!r}") from None
+        raise ValueError(f"{option} must be {DEADLINE_FORMS}, got {text!r}") from None
     if when <= now:
         raise ValueError(
-            f"--deadline {text!r} has passed (it is now {now:%Y-%m-%d %H:%M}); "
-            f"give {DEADLINE_FORMS}"
+            f"{option} {text!r} has passed (it is now {now:%Y-%m-%d %H:%M}); give {DEADLINE_FORMS}"
         )
     return when
 
@@ -413,15 +416,21 @@ def pop_next_fitting(queue, deadline: datetime | None, now: datetime):
     return None
 
 
-def run_local(queue, parallel: int, deadline: datetime | None = None):
+def run_local(
+    queue, parallel: int, deadline: datetime | None = None, stop_at: datetime | None = None
+):
     """Runs the queue as subprocesses, ``parallel`` at a time; returns ``(started, failed)`` runs.
 
     With a ``deadline``, a run starts only if it should end by then
     (:func:`seconds_to_go`); the runs left at the end are printed, still to go.
+    At ``stop_at`` the runs still going are stopped (their last checkpoint is
+    what they keep: the same sweep resumes them) and no other run starts.
     """
     queue, running, started, failed = list(queue), [], [], []
     look = True  # a free slot looks for a run again only once a run has ended
     while queue and (running or look):
+        if stop_at is not None and datetime.now() >= stop_at:
+            break
         while look and len(running) < parallel:
             if (picked := pop_next_fitting(queue, deadline, datetime.now())) is None:
                 break
@@ -438,14 +447,33 @@ def run_local(queue, parallel: int, deadline: datetime | None = None):
         time.sleep(5)
         look = _reap(running, failed)
     while running:
+        if stop_at is not None and datetime.now() >= stop_at:
+            _stop(running, stop_at)
+            break
         time.sleep(5)
         _reap(running, failed)
-    if deadline is not None:
-        left = (deadline - datetime.now()).total_seconds() / 60
+    if (limit := deadline or stop_at) is not None:
+        left = (limit - datetime.now()).total_seconds() / 60
         for run_dir, command in queue:
             needed = seconds_to_go(run_dir, command) / 60
             print(f"left for later: {run_dir} needs about {needed:.0f} min, {left:.0f} are left")
     return started, failed
+
+
+def _stop(running, stop_at: datetime) -> None:
+    """Stops the runs still going at ``stop_at``; a checkpoint is replaced by a rename,
+    so a run stopped anywhere keeps its last one."""
+    for run_dir, process, log in running:
+        process.terminate()
+        process.wait()
+        log.close()
+        kept = resumed_cycles(run_dir)
+        print(
+            f"stopped at {stop_at:%H:%M}: {run_dir}, {kept} of its {budget_cycles(run_dir)} "
+            "cycles checkpointed; the same sweep resumes it",
+            flush=True,
+        )
+    running.clear()
 
 
 def _reap(running, failed) -> bool:
@@ -526,6 +554,12 @@ def main(argv=None):
         metavar="WHEN",
         help="local engine: start only the runs that should end by WHEN (21:50, 2026-12-20T01:00)",
     )
+    parser.add_argument(
+        "--stop-at",
+        metavar="WHEN",
+        help="local engine: stop the runs still going at WHEN, each keeping its last "
+        "checkpoint, for a run longer than a session",
+    )
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. epochs=1 cycles=40")
     args = parser.parse_args(argv)
     if args.parallel < 1:
@@ -541,6 +575,16 @@ def main(argv=None):
             parser.error("--deadline starts runs; --dry-run starts none: give one of them")
         try:
             deadline = parse_deadline(args.deadline, datetime.now())
+        except ValueError as error:
+            parser.error(str(error))
+    stop_at = None
+    if args.stop_at is not None:
+        if engine == "ray":
+            parser.error("--stop-at works with the local engine only")
+        if args.dry_run:
+            parser.error("--stop-at stops runs; --dry-run starts none: give one of them")
+        try:
+            stop_at = parse_deadline(args.stop_at, datetime.now(), option="--stop-at")
         except ValueError as error:
             parser.error(str(error))
     try:
@@ -564,7 +608,7 @@ def main(argv=None):
         ran_any = bool(queue)
         failed = run_on_ray(queue, args.address, threads, args.retries)
     else:
-        started, failed = run_local(queue, args.parallel, deadline)
+        started, failed = run_local(queue, args.parallel, deadline, stop_at)
         ran_any = bool(started)
 
     runs = finished_runs(args.root)

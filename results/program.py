@@ -11,9 +11,12 @@ fill the two cores), so the machine never holds more than two training
 processes. The same command continues an interrupted lane: finished runs are
 skipped and checkpointed ones resumed, and a sweep that extends its runs to
 more cycles resumes each from its last checkpoint. Checkpoints live on this
-machine only, so a session that ends mid-run loses that run's progress:
+machine only, and a session may start on a fresh one that has none:
 ``--deadline`` (``recipes/sweep.py``'s) starts only the runs that should end
-before the session does, and leaves the rest queued. No run belongs to both
+before the session does, and leaves the rest queued; a sweep whose runs are
+longer than any session starts them anyway and stops them at the deadline
+(``--stop-at``), checkpointed after every cycle, to go on in the next session
+where the machine kept their files. No run belongs to both
 lanes, and every sweep is one the recipe accepts
 (``tests/test_program.py``). The sweeps follow the order of the issues that
 ask for them, but for the short probes of #17 that choose its budgets;
@@ -53,6 +56,9 @@ class Sweep:
     seeds: tuple[int, ...]
     overrides: tuple[str, ...]
     grid: tuple[str, ...] = field(default=())
+    # Longer than a session: under a deadline its runs start anyway and stop at
+    # the deadline, checkpointed, for the next session to go on with.
+    spans_sessions: bool = False
 
     def argv(self, *extra: str) -> list[str]:
         grid = [part for entry in self.grid for part in ("--grid", entry)]
@@ -93,16 +99,11 @@ LANES = {
         Sweep(15, "results/fetchpickandplace_curriculum", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100")),
         # The oracle makes a curriculum run three times the others: one of the
-        # two here, so that both lanes finish #15 at about the same time.
+        # two here, so that both lanes finish #15 at about the same time. On an
+        # AVX2 machine it takes over 7 hours: it goes on over sessions.
         Sweep(15, "results/fetchpickandplace_curriculum", ("curriculum+ebp",), (1,),
-              ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100")),
-        Sweep(16, "results/ablation_hgg_c", ("hgg+ebp",), (0, 1, 2),
-              ("epochs=1", "cycles=40"), ("hgg_c=0,1,5",)),
-        # K episodes per cycle: the same 2,000 episodes in 80 or 20 cycles.
-        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
-              ("epochs=1", "cycles=80"), ("episodes=25",)),
-        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
-              ("epochs=1", "cycles=20"), ("episodes=100",)),
+              ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100",
+               "checkpoint_every=1"), spans_sessions=True),
         Sweep(17, "results/fetchpickandplace_interval", ("hgg+ebp", "her+ebp"), (0, 1, 2),
               ("task=FetchPickAndPlace", "epochs=1", "cycles=120")),
         Sweep(17, "results/handmanipulateblockrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
@@ -127,6 +128,14 @@ LANES = {
               ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100")),
         Sweep(16, "results/ablation_hgg_L", ("hgg+ebp",), (0, 1, 2),
               ("epochs=1", "cycles=40"), ("hgg_L=1,2.5,10,20",)),
+        # Lane a holds the curriculum run over sessions: #16's other ablations come here.
+        Sweep(16, "results/ablation_hgg_c", ("hgg+ebp",), (0, 1, 2),
+              ("epochs=1", "cycles=40"), ("hgg_c=0,1,5",)),
+        # K episodes per cycle: the same 2,000 episodes in 80 or 20 cycles.
+        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
+              ("epochs=1", "cycles=80"), ("episodes=25",)),
+        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
+              ("epochs=1", "cycles=20"), ("episodes=100",)),
         Sweep(17, "results/handmanipulateeggrotate_interval",
               ("hgg+ebp", "her+ebp", "hgg", "her"), (0, 1),
               ("task=HandManipulateEggRotate", "epochs=1", "cycles=80")),
@@ -177,8 +186,6 @@ def main(argv=None) -> int:
         except ValueError as error:
             parser.error(str(error))
     extra = ["--dry-run"] if args.dry_run else []
-    if deadline is not None:
-        extra += ["--deadline", deadline.isoformat(timespec="seconds")]
     failed = []
     for lane in sorted(LANES) if args.dry_run else [args.lane]:
         for entry in LANES[lane]:
@@ -187,8 +194,12 @@ def main(argv=None) -> int:
                 print(f"lane {lane}: the deadline {deadline:%H:%M} has come, the rest waits")
                 break
             print(f"lane {lane}, issue #{entry.issue}: {entry.root}", flush=True)
+            limit = []
+            if deadline is not None:
+                option = "--stop-at" if entry.spans_sessions else "--deadline"
+                limit = [option, deadline.isoformat(timespec="seconds")]
             try:
-                sweep.main(entry.argv(*extra))
+                sweep.main(entry.argv(*extra, *limit))
             except SystemExit as stop:  # a sweep with failed runs: the lane goes on
                 if stop.code:
                     failed.append(f"{entry.root}: {stop.code}")

@@ -56,3 +56,18 @@ def test_a_lane_whose_deadline_has_come_starts_no_sweep(capsys):
     assert program.main(["--lane", "a", "--deadline", soon]) == 0
     out = capsys.readouterr().out
     assert "lane a: the deadline" in out and "has come" in out and "issue #" not in out
+
+
+def test_a_sweep_longer_than_a_session_is_stopped_at_the_deadline_not_held_back(monkeypatch):
+    calls = []
+    monkeypatch.setattr(program.sweep, "main", calls.append)
+    deadline = datetime.now() + timedelta(hours=1)
+    assert program.main(["--lane", "a", "--deadline", deadline.strftime("%Y-%m-%dT%H:%M:%S")]) == 0
+    spans = [entry.spans_sessions for entry in program.LANES["a"]]
+    assert any(spans) and len(calls) == len(spans)
+    for argv, spanning in zip(calls, spans, strict=True):
+        option = "--stop-at" if spanning else "--deadline"
+        assert argv[argv.index(option) + 1] == deadline.isoformat(timespec="seconds")
+        assert ("--deadline" in argv) != ("--stop-at" in argv)
+        # Checkpointed after every cycle, a stopped run loses at most one.
+        assert not spanning or "checkpoint_every=1" in argv

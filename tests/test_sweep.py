@@ -3,6 +3,7 @@
 import csv
 import json
 import sys
+import time
 from datetime import datetime, timedelta
 
 import pytest
@@ -295,6 +296,34 @@ def test_a_run_starts_only_if_it_should_end_by_the_deadline(measured_root, monke
     assert (started, failed) == ([root / "her-s2"], [])
     assert [command[-1] for command in launched] == ["cycles=4"]
     assert f"left for later: {root / 'her-s7'} needs about 75 min" in capsys.readouterr().out
+
+
+def test_runs_still_going_at_stop_at_are_stopped_with_their_checkpoint(measured_root, capsys):
+    root = measured_root
+    long_run = root / "her-s1"
+    _logged_run(long_run, "her", [5.0, 60.0], 4)
+    (long_run / "checkpoint.pt").touch()
+    endless = [sys.executable, "-c", "import time; time.sleep(600)"]
+    queued = (root / "her-s2", _command("her", 2, 4))
+    stop_at = datetime.now() + timedelta(seconds=2)
+    began = time.monotonic()
+    started, failed = sweep.run_local([(long_run, endless), queued], 1, stop_at=stop_at)
+    assert time.monotonic() - began < 30
+    assert (started, failed) == ([long_run], [])  # stopped is not failed
+    out = capsys.readouterr().out
+    assert f"stopped at {stop_at:%H:%M}: {long_run}, 2 of its 4 cycles checkpointed" in out
+    assert f"left for later: {root / 'her-s2'}" in out  # nothing starts after stop_at
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--engine", "ray"], "local engine only"), (["--dry-run"], "give one of them"),
+     (["--stop-at", "tonight"], "--stop-at must be a time like 21:50")],
+)  # fmt: skip
+def test_stop_at_needs_the_local_engine_a_real_run_and_a_time(extra, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        sweep.main(["--root", str(tmp_path), "--stop-at", "23:59", *extra, "--", "cycles=1"])
+    assert message in capsys.readouterr().err
 
 
 def test_a_sweep_with_no_run_that_fits_its_deadline_starts_none(tmp_path, monkeypatch, capsys):
