@@ -439,28 +439,63 @@ def test_resuming_a_run_from_before_new_columns_keeps_its_columns(tmp_path):
     assert None not in resumed[1] and resumed[1]["cycle"] == "1"
 
 
+def _one_error_line(capsys) -> str:
+    out, err = capsys.readouterr()
+    assert "Traceback" not in err and "Traceback" not in out
+    errors = [line for line in err.splitlines() if line.startswith("hgg.py: error:")]
+    assert len(errors) == 1, err
+    return errors[0]
+
+
+# In this process (a process per case would pay the imports each time); the test
+# after them runs one case as its own process, as a user does.
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
         (["eval_episodes=0"], "hgg.py: error: eval_episodes must be >= 1, got 0."),
         (["task=FetchPsh"], "hgg.py: error: Unknown task 'FetchPsh'; allowed: FetchPush,"),
         (["+devices=cuda"], "hgg.py: error: Unknown key(s) devices"),
+    ],
+)
+def test_settings_the_run_cannot_use_are_one_line_errors(tmp_path, capsys, arguments, message):
+    with pytest.raises(SystemExit) as stop:
+        hgg.main(config(*arguments, f"out={tmp_path / 'run'}"))
+    assert stop.value.code == 2
+    assert message in _one_error_line(capsys)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
         (["episodes=abc"], "Value 'abc' of type 'str' could not be converted to Integer"),
         (["devices=cuda"], "Could not override 'devices'"),
         (["episodes"], "Error parsing override 'episodes'"),
     ],
 )
-def test_command_line_errors_are_one_line_without_traceback(tmp_path, arguments, message):
+def test_overrides_hydra_refuses_are_one_line_errors(
+    tmp_path, monkeypatch, capsys, arguments, message
+):
+    monkeypatch.setattr(sys, "argv", ["hgg.py", *arguments, f"out={tmp_path / 'run'}"])
+    with pytest.raises(SystemExit) as stop:
+        hgg.cli()
+    assert stop.value.code == 2
+    assert message in _one_error_line(capsys)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_command_line_error_of_the_recipe_run_as_a_program_is_one_line(tmp_path):
     result = subprocess.run(
-        [sys.executable, str(RECIPES / "hgg.py"), *arguments, f"out={tmp_path / 'run'}"],
+        [sys.executable, str(RECIPES / "hgg.py"), "eval_episodes=0", f"out={tmp_path / 'run'}"],
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
-    errors = [line for line in result.stderr.splitlines() if line.startswith("hgg.py: error:")]
-    assert len(errors) == 1 and message in errors[0]
+    assert result.stderr.strip().splitlines()[-1] == (
+        "hgg.py: error: eval_episodes must be >= 1, got 0."
+    )
     assert not (tmp_path / "run").exists()
 
 
