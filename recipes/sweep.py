@@ -525,6 +525,20 @@ def run_on_ray(queue, address: str | None, threads: int, retries: int) -> list[P
     return failed
 
 
+def _time_option(parser, option: str, text: str | None, engine: str, dry_run: bool):
+    """``--deadline`` or ``--stop-at`` as a time, or ``None`` if not given."""
+    if text is None:
+        return None
+    if engine == "ray":
+        parser.error(f"{option} works with the local engine only")
+    if dry_run:
+        parser.error(f"{option} acts on the runs; --dry-run starts none: give one of them")
+    try:
+        return parse_deadline(text, datetime.now(), option=option)
+    except ValueError as error:
+        parser.error(str(error))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -567,26 +581,8 @@ def main(argv=None):
     if args.retries < 0:
         parser.error(f"--retries must be >= 0, got {args.retries}")
     engine = "ray" if args.address else args.engine
-    deadline = None
-    if args.deadline is not None:
-        if engine == "ray":
-            parser.error("--deadline works with the local engine only")
-        if args.dry_run:
-            parser.error("--deadline starts runs; --dry-run starts none: give one of them")
-        try:
-            deadline = parse_deadline(args.deadline, datetime.now())
-        except ValueError as error:
-            parser.error(str(error))
-    stop_at = None
-    if args.stop_at is not None:
-        if engine == "ray":
-            parser.error("--stop-at works with the local engine only")
-        if args.dry_run:
-            parser.error("--stop-at stops runs; --dry-run starts none: give one of them")
-        try:
-            stop_at = parse_deadline(args.stop_at, datetime.now(), option="--stop-at")
-        except ValueError as error:
-            parser.error(str(error))
+    deadline = _time_option(parser, "--deadline", args.deadline, engine, args.dry_run)
+    stop_at = _time_option(parser, "--stop-at", args.stop_at, engine, args.dry_run)
     try:
         grid = parse_grid(args.grid, args.overrides)
     except ValueError as error:
