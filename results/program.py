@@ -104,10 +104,18 @@ LANES = {
         Sweep(15, "results/fetchpickandplace_curriculum", ("curriculum+ebp",), (1,),
               ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100",
                "checkpoint_every=1"), spans_sessions=True),
+        # K episodes per cycle: the same 2,000 episodes in 80 or 20 cycles.
+        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
+              ("epochs=1", "cycles=80"), ("episodes=25",)),
+        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
+              ("epochs=1", "cycles=20"), ("episodes=100",)),
+        # About 167 minutes a run on an AVX2 machine: longer than a session's lanes.
         Sweep(17, "results/fetchpickandplace_interval", ("hgg+ebp", "her+ebp"), (0, 1, 2),
-              ("task=FetchPickAndPlace", "epochs=1", "cycles=120")),
+              ("task=FetchPickAndPlace", "epochs=1", "cycles=120", "checkpoint_every=1"),
+              spans_sessions=True),
         Sweep(17, "results/handmanipulateblockrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120")),
+              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120", "checkpoint_every=1"),
+              spans_sessions=True),
         # Step 4, at the budgets the probes chose (results/README.md, "Task suite").
         Sweep(17, "results/handmanipulatepenrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=HandManipulatePenRotate", "epochs=1", "cycles=80")),
@@ -128,14 +136,9 @@ LANES = {
               ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100")),
         Sweep(16, "results/ablation_hgg_L", ("hgg+ebp",), (0, 1, 2),
               ("epochs=1", "cycles=40"), ("hgg_L=1,2.5,10,20",)),
-        # Lane a holds the curriculum run over sessions: #16's other ablations come here.
+        # Lane a holds the curriculum run over sessions: #16's c ablation comes here.
         Sweep(16, "results/ablation_hgg_c", ("hgg+ebp",), (0, 1, 2),
               ("epochs=1", "cycles=40"), ("hgg_c=0,1,5",)),
-        # K episodes per cycle: the same 2,000 episodes in 80 or 20 cycles.
-        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
-              ("epochs=1", "cycles=80"), ("episodes=25",)),
-        Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
-              ("epochs=1", "cycles=20"), ("episodes=100",)),
         Sweep(17, "results/handmanipulateeggrotate_interval",
               ("hgg+ebp", "her+ebp", "hgg", "her"), (0, 1),
               ("task=HandManipulateEggRotate", "epochs=1", "cycles=80")),
@@ -149,7 +152,8 @@ LANES = {
         Sweep(17, "results/fetchpush_standard", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPush", "distribution=standard", "epochs=1", "cycles=80")),
         Sweep(17, "results/fetchpickandplace_standard", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120")),
+              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120",
+               "checkpoint_every=1"), spans_sessions=True),
     ),
 }  # fmt: skip
 
