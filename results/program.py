@@ -57,7 +57,7 @@ class Sweep:
     overrides: tuple[str, ...]
     grid: tuple[str, ...] = field(default=())
     # Longer than a session: under a deadline its runs start anyway and stop at
-    # the deadline, checkpointed, for the next session to go on with.
+    # the deadline, checkpointed after every cycle, for the next session to go on with.
     spans_sessions: bool = False
 
     def argv(self, *extra: str) -> list[str]:
@@ -65,7 +65,8 @@ class Sweep:
         return [
             "--parallel", "1", "--root", str(ROOT / self.root), "--methods", *self.methods,
             "--seeds", *map(str, self.seeds), *grid, *extra,
-            "--", *self.overrides, "background_eval=false",
+            "--", *self.overrides, *(["checkpoint_every=1"] if self.spans_sessions else []),
+            "background_eval=false",
         ]  # fmt: skip
 
 
@@ -102,8 +103,8 @@ LANES = {
         # two here, so that both lanes finish #15 at about the same time. On an
         # AVX2 machine it takes over 7 hours: it goes on over sessions.
         Sweep(15, "results/fetchpickandplace_curriculum", ("curriculum+ebp",), (1,),
-              ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100",
-               "checkpoint_every=1"), spans_sessions=True),
+              ("task=FetchPickAndPlace", "distribution=curriculum", "epochs=1", "cycles=100"),
+              spans_sessions=True),
         # K episodes per cycle: the same 2,000 episodes in 80 or 20 cycles.
         Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
               ("epochs=1", "cycles=80"), ("episodes=25",)),
@@ -111,11 +112,9 @@ LANES = {
               ("epochs=1", "cycles=20"), ("episodes=100",)),
         # About 167 minutes a run on an AVX2 machine: longer than a session's lanes.
         Sweep(17, "results/fetchpickandplace_interval", ("hgg+ebp", "her+ebp"), (0, 1, 2),
-              ("task=FetchPickAndPlace", "epochs=1", "cycles=120", "checkpoint_every=1"),
-              spans_sessions=True),
+              ("task=FetchPickAndPlace", "epochs=1", "cycles=120"), spans_sessions=True),
         Sweep(17, "results/handmanipulateblockrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120", "checkpoint_every=1"),
-              spans_sessions=True),
+              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120"), spans_sessions=True),
         # Step 4, at the budgets the probes chose (results/README.md, "Task suite").
         Sweep(17, "results/handmanipulatepenrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=HandManipulatePenRotate", "epochs=1", "cycles=80")),
@@ -152,8 +151,8 @@ LANES = {
         Sweep(17, "results/fetchpush_standard", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPush", "distribution=standard", "epochs=1", "cycles=80")),
         Sweep(17, "results/fetchpickandplace_standard", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120",
-               "checkpoint_every=1"), spans_sessions=True),
+              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120"),
+              spans_sessions=True),
     ),
 }  # fmt: skip
 
