@@ -368,9 +368,12 @@ def plot_goals(run_dir: Path, out: Path):
         if height:
             views.append((axes[1], "goal_1", "goal_2", "target_1", "target_2"))
         for ax, gx, gy, tx, ty in views:
-            ax.scatter(proposals[tx], proposals[ty], c="red", marker="x", s=12, label="targets")
             points = ax.scatter(
                 proposals[gx], proposals[gy], c=time, cmap="winter", s=8, label="proposed"
+            )
+            # On top: late proposals gather on the targets and would hide them.
+            ax.scatter(
+                proposals[tx], proposals[ty], c="red", marker="x", s=16, zorder=3, label="targets"
             )
         fig.colorbar(points, ax=list(axes[:-1]), label="cycle")
         for low, high in obstacle_boxes(run_dir):
