@@ -40,8 +40,10 @@ command continues them in the next session if the machine keeps their files.
 from __future__ import annotations
 
 import argparse
+import copy
 import csv
 import dataclasses
+import functools
 import itertools
 import json
 import os
@@ -67,6 +69,18 @@ METHODS = {
     "curriculum+ebp": ["method=curriculum", "prioritization=energy"],
     "curriculum": ["method=curriculum", "prioritization=none"],
 }
+
+
+def read_yaml(path: Path):
+    """A YAML file's content, parsed once for each version of the file: planning a
+    program reads every run's ``config.yaml`` and ``machine.yaml`` many times over."""
+    stat = path.stat()
+    return copy.deepcopy(_parsed_yaml(str(path), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.cache
+def _parsed_yaml(path: str, mtime_ns: int, size: int):
+    return yaml.load(Path(path).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
 
 
 def expected_cycles(overrides: list[str]) -> int:
@@ -143,7 +157,7 @@ def budget_cycles(run_dir: Path) -> int | None:
     path = run_dir / "config.yaml"
     if not path.exists():
         return None
-    config = yaml.safe_load(path.read_text())
+    config = read_yaml(path)
     return int(config["epochs"]) * int(config["cycles"])
 
 
@@ -172,7 +186,7 @@ def resumed_cycles(run_dir: Path) -> int:
         return logged  # its last cycle checkpointed: a run now extended keeps them all
     # Otherwise the log runs up to checkpoint_every - 1 cycles past the checkpoint,
     # and those cycles are trained again.
-    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    config = read_yaml(run_dir / "config.yaml")
     return logged - logged % int(config.get("checkpoint_every", 5))
 
 
@@ -293,7 +307,7 @@ COST_KEYS = ("method", "prioritization", "episodes")
 
 def _last_start(run_dir: Path) -> dict:
     path = run_dir / "machine.yaml"
-    saved = yaml.safe_load(path.read_text()) if path.exists() else None
+    saved = read_yaml(path) if path.exists() else None
     starts = (saved or {}).get("starts") or []
     return starts[-1] if starts else {}
 
@@ -323,10 +337,7 @@ def alike_sibling(run_dir: Path, command: list[str], cpu: str) -> Path | None:
         for sibling in finished_runs(run_dir.parent)
         if sibling != run_dir
         and run_cpu(sibling) == cpu
-        and all(
-            str(yaml.safe_load((sibling / "config.yaml").read_text()).get(k)) == wanted[k]
-            for k in COST_KEYS
-        )
+        and all(str(read_yaml(sibling / "config.yaml").get(k)) == wanted[k] for k in COST_KEYS)
     ]
     return max(alike, key=lambda r: (str(_last_start(r).get("started", "")), r.name), default=None)
 
@@ -347,7 +358,7 @@ def speed_factor(roots: list[Path], cpu: str) -> float:
         print(f"no finished run on {cpu} yet: estimates at the {BENCHMARK_CPU} benchmark's speed")
         return 1.0
     newest = max(runs, key=lambda r: str(_last_start(r).get("started", "")))
-    config = yaml.safe_load((newest / "config.yaml").read_text())
+    config = read_yaml(newest / "config.yaml")
     command = ["", "", *(f"{k}={v}" for k, v in config.items())]
     benchmark = core_hours(command) * 3600 / expected_cycles(command[2:])
     return _median(_update_cycle_times(_rows(newest))) / benchmark

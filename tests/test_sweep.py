@@ -30,6 +30,16 @@ def test_grid_plans_one_run_per_value_and_seed(tmp_path):
     assert [run_dir.name for run_dir, _ in plain] == ["her-s4"]
 
 
+def test_a_yaml_file_is_read_again_once_it_changes_and_its_copy_is_the_callers(tmp_path):
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump({"cycles": 20}))
+    first = sweep.read_yaml(path)
+    first["cycles"] = 0  # a caller's change stays out of the next read
+    assert sweep.read_yaml(path) == {"cycles": 20}
+    path.write_text(yaml.safe_dump({"cycles": 120, "epochs": 1}))  # a run extended
+    assert sweep.read_yaml(path) == {"cycles": 120, "epochs": 1}
+
+
 def test_finished_runs_are_skipped_and_checkpointed_ones_resumed(tmp_path):
     done, interrupted = tmp_path / "her-s0", tmp_path / "her-s1"
     for run_dir, cycles in ((done, 2), (interrupted, 1)):
