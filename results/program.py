@@ -110,7 +110,8 @@ LANES = {
               ("epochs=1", "cycles=80"), ("episodes=25",)),
         Sweep(16, "results/ablation_K", ("hgg+ebp",), (0, 1, 2),
               ("epochs=1", "cycles=20"), ("episodes=100",)),
-        # About 167 minutes a run on an AVX2 machine: longer than a session's lanes.
+        # Priced at 167 minutes a run on AVX2 before any had run; seed 0 took 98 (HGG+EBP)
+        # and 74 (HER+EBP). It still spans sessions: a lane's last hour starts the next run.
         Sweep(17, "results/fetchpickandplace_interval", ("hgg+ebp", "her+ebp"), (0, 1, 2),
               ("task=FetchPickAndPlace", "epochs=1", "cycles=120"), spans_sessions=True),
         Sweep(17, "results/handmanipulateblockrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
