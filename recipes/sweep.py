@@ -303,6 +303,8 @@ STARTUP_SECONDS = 60.0
 MARGIN = 1.1
 # The settings that set a cycle's cost, beyond the task (every run of a root has one task).
 COST_KEYS = ("method", "prioritization", "episodes")
+# A coarser match, for a run whose exact kind has not run on this CPU yet.
+METHOD_COST_KEYS = ("method", "episodes")
 
 
 def _last_start(run_dir: Path) -> dict:
@@ -323,21 +325,24 @@ def this_cpu() -> str:
     return torch.backends.cpu.get_cpu_capability()
 
 
-def alike_sibling(run_dir: Path, command: list[str], cpu: str) -> Path | None:
-    """The root's latest finished run made on ``cpu`` with ``command``'s method,
-    prioritisation and episodes per cycle (latest by ``machine.yaml``'s last start)."""
+def alike_sibling(
+    run_dir: Path, command: list[str], cpu: str, keys: tuple[str, ...] = COST_KEYS
+) -> Path | None:
+    """The root's latest finished run made on ``cpu`` with ``command``'s values of
+    ``keys`` (by default method, prioritisation and episodes per cycle; latest by
+    ``machine.yaml``'s last start)."""
     if not run_dir.parent.exists():
         return None
     from recipes.hgg import Config
 
     defaults, values = Config(), _values(command)
-    wanted = {k: values.get(k, str(getattr(defaults, k))) for k in COST_KEYS}
+    wanted = {k: values.get(k, str(getattr(defaults, k))) for k in keys}
     alike = [
         sibling
         for sibling in finished_runs(run_dir.parent)
         if sibling != run_dir
         and run_cpu(sibling) == cpu
-        and all(str(read_yaml(sibling / "config.yaml").get(k)) == wanted[k] for k in COST_KEYS)
+        and all(str(read_yaml(sibling / "config.yaml").get(k)) == wanted[k] for k in keys)
     ]
     return max(alike, key=lambda r: (str(_last_start(r).get("started", "")), r.name), default=None)
 
@@ -369,13 +374,18 @@ def seconds_to_go(run_dir: Path, command: list[str]) -> float:
 
     Measured on this machine's CPU kind where possible: the cycles ``done..total``
     of the root's latest finished run alike (:func:`alike_sibling`), else the
-    run's own earlier start's trained cycles, else the dry run's estimate scaled
-    by :func:`speed_factor`; plus :data:`STARTUP_SECONDS`, times :data:`MARGIN`.
+    run's own earlier start's trained cycles, else those of the root's latest
+    finished run of the same method and episodes per cycle (prioritisation adds
+    little; HGG's matching and the episodes set most of a cycle), else the dry
+    run's estimate scaled by :func:`speed_factor`; plus :data:`STARTUP_SECONDS`,
+    times :data:`MARGIN`.
     """
     done, total = resumed_cycles(run_dir), expected_cycles(command[2:])
     cpu = this_cpu()
     own = _update_cycle_times(_rows(run_dir)) if run_cpu(run_dir) == cpu else []
-    if (sibling := alike_sibling(run_dir, command, cpu)) is not None:
+    if (sibling := alike_sibling(run_dir, command, cpu)) is not None or (
+        not own and (sibling := alike_sibling(run_dir, command, cpu, METHOD_COST_KEYS))
+    ):
         rows = _rows(sibling)
         times = [float(r["cycle_time_s"]) for r in rows][done:total]
         # A sibling with fewer cycles than this run's budget: the rest at its trained pace.
