@@ -274,6 +274,18 @@ def test_the_time_a_run_needs_is_measured_on_this_kind_of_cpu(measured_root):
     )
 
 
+def test_a_run_with_no_sibling_alike_is_priced_by_one_of_its_method(measured_root):
+    root = measured_root
+    # No plain HGG run yet, but a finished HGG+EBP one: HGG's matching, not EBP, sets the
+    # cycle's cost, so its 20 s warm-up and 300 s cycles price the plain run, not HER's pace.
+    _logged_run(root / "hgg+ebp-s1", "hgg", [20.0, 300.0, 300.0], 3, prioritization="energy")
+    assert sweep.seconds_to_go(root / "hgg-s1", _command("hgg", 1, 3)) == _with_overhead(620.0)
+    # The run's own cycles on this kind come first: 50 s each for the two left.
+    _logged_run(root / "hgg-s2", "hgg", [5.0, 50.0], 4)
+    (root / "hgg-s2" / "checkpoint.pt").touch()
+    assert sweep.seconds_to_go(root / "hgg-s2", _command("hgg", 2, 4)) == _with_overhead(100.0)
+
+
 def test_the_dry_run_also_prices_the_runs_at_this_machines_pace(measured_root, capsys):
     sweep.main(["--root", str(measured_root), "--methods", "her", "--seeds", "2", "--dry-run",
                 "--", "epochs=1", "cycles=10"])  # fmt: skip
