@@ -5,6 +5,7 @@ Usage::
     python recipes/plot.py curves RUN_DIR [RUN_DIR ...] --out success.png
     python recipes/plot.py goals RUN_DIR --out goals.png
     python recipes/plot.py goal-distance RUN_DIR [RUN_DIR ...] --out goal_distance.png
+    python recipes/plot.py goal-distance RUN_DIR [RUN_DIR ...] --at 500 1000 2000
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --at 500 1000 1500 2000
     python recipes/plot.py table RUN_DIR [RUN_DIR ...] --label-keys normalizer_data
     python recipes/plot.py reach RUN_DIR [RUN_DIR ...] --threshold 0.5
@@ -20,7 +21,8 @@ training time, with the targets and any wall, and a side view of their height
 when goals leave the table (appendix D.1, Fig. 9a/b), and the mean distance
 between proposed and target goals over training. ``goal-distance`` draws that
 distance for several runs, median and band over seeds per method, in the
-task's own measure: the rotation angle for the Hand rotate tasks (Fig. 9c).
+task's own measure: the rotation angle for the Hand rotate tasks (Fig. 9c);
+with ``--at`` it also prints them as a table.
 ``summary`` puts runs of several tasks in one table: per task and method, the
 success at the runs' budget and the episodes until it first reached a threshold.
 """
@@ -187,18 +189,24 @@ def success_table(
     curves = curves_by_method(run_dirs, column, label_keys)
     times = curves_by_method(run_dirs, "cycle_time_s", label_keys)
     for label, (episodes, values) in by_label(curves):
-        cells = []
-        for n in at:
-            index = np.flatnonzero(episodes == n)
-            if len(index) == 0:
-                cells.append("n/a")
-                continue
-            seeds = values[:, index[0]]
-            low, median, high = np.percentile(seeds, [20, 50, 80])
-            cells.append(f"{median:.2f} [{low:.2f}, {high:.2f}]")
+        cells = band_cells(episodes, values, at)
         seconds = np.median(times[label][1])
         lines.append(f"| {label} | {len(values)} | " + " | ".join(cells) + f" | {seconds:.1f} |")
     return "\n".join(lines)
+
+
+def band_cells(episodes: np.ndarray, values: np.ndarray, at: list[int]) -> list[str]:
+    """``median [20th, 80th]`` over seeds (rows of ``values``) at each episode count in
+    ``at``; ``n/a`` where no seed logged that count."""
+    cells = []
+    for n in at:
+        index = np.flatnonzero(episodes == n)
+        if len(index) == 0:
+            cells.append("n/a")
+            continue
+        low, median, high = np.percentile(values[:, index[0]], [20, 50, 80])
+        cells.append(f"{median:.2f} [{low:.2f}, {high:.2f}]")
+    return cells
 
 
 def first_reached(episodes: np.ndarray, values: np.ndarray, threshold: float) -> np.ndarray:
@@ -319,17 +327,34 @@ def goal_kind(run_dir: Path) -> GoalKind:
     return run_spec(run_dir).goal_kind
 
 
-def plot_goal_distance(run_dirs: list[Path], out: Path, title: str = "", label_keys=()):
-    """Median and 20-80% band over seeds of :func:`proposal_distances`, per method (Fig. 9c)."""
+def distances_by_method(run_dirs: list[Path], label_keys=()) -> dict:
+    """Per method: the common episode grid and one row of :func:`proposal_distances` per seed."""
     grouped = defaultdict(list)
     for run_dir in run_dirs:
         grouped[method_label(run_dir, tuple(label_keys))].append(
             (run_dir, *proposal_distances(run_dir))
         )
+    return {label: align_seeds(label, runs) for label, runs in grouped.items()}
+
+
+def goal_distance_table(run_dirs: list[Path], at: list[int], label_keys=()) -> str:
+    """Markdown table: per method, median [20th, 80th percentile] over seeds of the
+    proposals' distance to their targets (the task's own measure) at the given episodes."""
+    lines = [
+        "| method | seeds | " + " | ".join(f"{n} ep." for n in at) + " |",
+        "|" + " --- |" * (len(at) + 2),
+    ]
+    for label, (episodes, values) in by_label(distances_by_method(run_dirs, label_keys)):
+        cells = band_cells(episodes, values, at)
+        lines.append(f"| {label} | {len(values)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot_goal_distance(run_dirs: list[Path], out: Path, title: str = "", label_keys=()):
+    """Median and 20-80% band over seeds of :func:`proposal_distances`, per method (Fig. 9c)."""
     kinds = {goal_kind(run_dir) for run_dir in run_dirs}
     fig, ax = plt.subplots(figsize=(6, 4))
-    for label, runs in by_label(grouped):
-        episodes, values = align_seeds(label, runs)
+    for label, (episodes, values) in by_label(distances_by_method(run_dirs, label_keys)):
         low, high = np.percentile(values, [20, 80], axis=0)
         seeds = f"{len(values)} seed" + ("s" if len(values) > 1 else "")
         (line,) = ax.plot(episodes, np.median(values, axis=0), label=f"{label} ({seeds})")
@@ -427,6 +452,9 @@ def main(argv=None):
     distance.add_argument("--out", type=Path, default=Path("goal_distance.png"))
     distance.add_argument("--title", default="")
     distance.add_argument("--label-keys", nargs="+", default=[], help="config keys to split by")
+    distance.add_argument(
+        "--at", nargs="+", type=int, default=[], help="also print the distances at these episodes"
+    )
     table = sub.add_parser("table", help="markdown table of success at given episode counts")
     table.add_argument("runs", nargs="+", type=Path)
     table.add_argument("--at", nargs="+", type=int, default=[500, 1000, 1500, 2000])
@@ -486,6 +514,8 @@ def run_command(parser, args) -> None:
         if missing:
             parser.error(f"no proposals.csv in: {', '.join(missing)}")
         plot_goal_distance(args.runs, args.out, args.title, args.label_keys)
+        if args.at:
+            print(goal_distance_table(args.runs, args.at, args.label_keys))
     else:
         if not (args.run / "progress.csv").exists():
             parser.error(f"no progress.csv in {args.run}")

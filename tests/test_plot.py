@@ -272,6 +272,39 @@ def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_pat
     assert (tmp_path / "distance.png").stat().st_size > 0 and (tmp_path / "goals.png").exists()
 
 
+def test_goal_distance_command_prints_the_angles_at_the_asked_episodes(tmp_path, capsys):
+    runs = []
+    for seed, late in enumerate([0.1, 0.3, 0.5]):
+        run = fake_run(tmp_path, f"hgg{seed}", "hgg", "none", [0.0, 0.5])
+        config = yaml.safe_load((run / "config.yaml").read_text())
+        config.update(task="HandManipulateEggRotate", distribution="interval")
+        (run / "config.yaml").write_text(yaml.safe_dump(config))
+        write_proposals(
+            run,
+            [
+                [0, 0, *rotated_about_z(1.0), *rotated_about_z(0.0)],
+                [1, 0, *rotated_about_z(late), *rotated_about_z(0.0)],
+            ],
+        )
+        number_cycles(run)
+        runs.append(run)
+    plot.main(
+        [
+            "goal-distance",
+            *map(str, runs),
+            "--out",
+            str(tmp_path / "d.png"),
+            "--at",
+            "500",
+            "1000",
+            "1500",
+        ]
+    )
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| HGG"))
+    low, median, high = np.percentile([0.1, 0.3, 0.5], [20, 50, 80])
+    assert row == f"| HGG | 3 | 1.00 [1.00, 1.00] | {median:.2f} [{low:.2f}, {high:.2f}] | n/a |"
+
+
 def test_goal_plot_adds_a_height_view_for_goals_off_the_table(tmp_path, monkeypatch):
     run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
     number_cycles(run)
