@@ -249,11 +249,15 @@ def rotated_about_z(angle):
     return [np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)]
 
 
-def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_path):
-    run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
+def as_egg_rotate_run(run):
     config = yaml.safe_load((run / "config.yaml").read_text())
     config.update(task="HandManipulateEggRotate", distribution="interval")
     (run / "config.yaml").write_text(yaml.safe_dump(config))
+
+
+def test_proposal_distances_use_the_rotation_angle_for_hand_rotate_tasks(tmp_path):
+    run = fake_run(tmp_path, "hgg0", "hgg", "energy", [0.0, 0.5])
+    as_egg_rotate_run(run)
     # Cycle 0: goals 0.6 and 0.2 rad about z from their targets; cycle 1: on them.
     write_proposals(
         run,
@@ -276,9 +280,7 @@ def test_goal_distance_command_prints_the_angles_at_the_asked_episodes(tmp_path,
     runs = []
     for seed, late in enumerate([0.1, 0.3, 0.5]):
         run = fake_run(tmp_path, f"hgg{seed}", "hgg", "none", [0.0, 0.5])
-        config = yaml.safe_load((run / "config.yaml").read_text())
-        config.update(task="HandManipulateEggRotate", distribution="interval")
-        (run / "config.yaml").write_text(yaml.safe_dump(config))
+        as_egg_rotate_run(run)
         write_proposals(
             run,
             [
