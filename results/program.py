@@ -114,8 +114,11 @@ LANES = {
         # and 74 (HER+EBP). It still spans sessions: a lane's last hour starts the next run.
         Sweep(17, "results/fetchpickandplace_interval", ("hgg+ebp", "her+ebp"), (0, 1, 2),
               ("task=FetchPickAndPlace", "epochs=1", "cycles=120"), spans_sessions=True),
+        # Measured at about 90 minutes a run on AVX2 (seed 0 of HGG+EBP): a run fits in a
+        # session, so under a deadline one starts only if it should end by then, and the lane
+        # fills the rest with shorter runs. Checkpointed after every cycle all the same.
         Sweep(17, "results/handmanipulateblockrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120"), spans_sessions=True),
+              ("task=HandManipulateBlockRotate", "epochs=1", "cycles=120", "checkpoint_every=1")),
         # Step 4, at the budgets the probes chose (results/README.md, "Task suite").
         Sweep(17, "results/handmanipulatepenrotate_interval", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=HandManipulatePenRotate", "epochs=1", "cycles=80")),
@@ -151,9 +154,10 @@ LANES = {
               ("task=FetchSlide", "epochs=1", "cycles=80")),
         Sweep(17, "results/fetchpush_standard", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPush", "distribution=standard", "epochs=1", "cycles=80")),
+        # About 56 minutes a run on AVX2 (seed 0 of HGG+EBP): it fits in a session.
         Sweep(17, "results/fetchpickandplace_standard", ("hgg+ebp", "her+ebp"), (0, 1),
-              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120"),
-              spans_sessions=True),
+              ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120",
+               "checkpoint_every=1")),
     ),
 }  # fmt: skip
 
