@@ -7,7 +7,7 @@ checkpoint_every: 5
 critic_lr: 0.001
 curriculum_alpha: 0.1
 curriculum_candidates: 100
-cycles: 20
+cycles: 80
 device: cpu
 distance: euclidean
 distance_placement: goal_term
