@@ -81,7 +81,9 @@ class Config:
     # --- env: which task distribution (torchrl_hgg/envs/tasks.py) ---
     task: str = "FetchPush"  # one of torchrl_hgg.TASKS
     distribution: str = "interval"  # interval (B.1) | standard (D.2) | obstacle (B.3) | curriculum
-    seed: int = 0  # seeds torch, numpy, python, the exploration envs and (offset) the test envs
+    # Seeds torch, numpy, python, the exploration envs and (offset) the test envs. A batch
+    # seeds its env i with seed + i, so seeds s and s + 1 share all but one env's task stream.
+    seed: int = 0
     eval_episodes: int = 100  # test episodes on the targets after every cycle (success at the end)
 
     # --- protocol: epochs x cycles x K episodes (appendix C.1) ---
