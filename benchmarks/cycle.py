@@ -38,14 +38,20 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from collections import defaultdict
+from pathlib import Path
 
 import torch
 from results_file import merge_results
 
-from recipes.evaluation import evaluate
-from recipes.factories import (
+from torchrl_hgg import evaluate
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.factories import (  # noqa: E402
     make_agent,
     make_buffer,
     make_envs,
@@ -53,7 +59,7 @@ from recipes.factories import (
     make_training_cycle,
     seed_everything,
 )
-from recipes.hgg import Config
+from recipes.hgg import Config  # noqa: E402
 
 CONFIGS = {
     "hgg+ebp cycle": dict(method="hgg", prioritization="energy", schedule="cycle"),

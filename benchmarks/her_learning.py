@@ -17,12 +17,16 @@ import argparse
 import csv
 import json
 import os
+import sys
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 from results_file import load_results, merge_results
 
-from recipes import hgg
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes import hgg  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

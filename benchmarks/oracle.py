@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import pickle
+import sys
 import time
 from pathlib import Path
 
@@ -38,9 +39,14 @@ import yaml
 from omegaconf import OmegaConf
 from results_file import merge_results
 
-from recipes.factories import gym_envs, make_agent
-from recipes.hgg import Config
 from torchrl_hgg import SuccessRateOracle, make_env, make_reward_fn, task_spec
+from torchrl_hgg.envs import gym_envs
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.factories import make_agent  # noqa: E402
+from recipes.hgg import Config  # noqa: E402
 
 GOALS = 20
 SHARED = (500, 1000, 2000)

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -37,13 +39,16 @@ from her_sampler import fetch_sized_episodes
 from hydra import compose, initialize_config_dir
 from results_file import merge_results
 
-from recipes import hgg
-from recipes.evaluation import Evaluator
-from torchrl_hgg import make_env, make_reward_fn
+from torchrl_hgg import Evaluator, make_env, make_reward_fn
 from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.networks import make_actor_critic
 from torchrl_hgg.optimizer_step import DDPGOptimizerStep
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes import hgg  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,13 +67,9 @@ def measure_overlap(repeats: int) -> dict:
         sampler=HERSampler(make_reward_fn("FetchPush-v4")), capacity=1000, batch_size=256
     )
     buffer.extend(fetch_sized_episodes(1000, torch.Generator().manual_seed(0)))
-    spec = dict(task="FetchPush", distribution="interval", num_envs=EVAL_EPISODES, seed=1)
+    create_env = functools.partial(make_env, "FetchPush", "interval", num_envs=EVAL_EPISODES, seed=1)
     evaluator = Evaluator(
-        make_env(**spec),
-        nets.actor,
-        HORIZON,
-        env_spec={**spec, "hidden_sizes": (256, 256, 256)},
-        background=True,
+        create_env(), nets.actor, HORIZON, background=True, create_env_fn=create_env
     )
 
     def updates() -> float:

@@ -25,8 +25,7 @@ import time
 import torch
 from results_file import merge_results
 
-import torchrl_hgg  # noqa: F401  (registers the envs)
-from recipes.factories import make_env
+from torchrl_hgg import make_env
 
 STEPS_PER_BLOCK = 25
 

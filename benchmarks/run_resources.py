@@ -29,10 +29,14 @@ from pathlib import Path
 
 from results_file import merge_results
 
-from recipes.factories import memory_estimate
-from recipes.hgg import Config
 from torchrl_hgg import TASKS
 from torchrl_hgg.envs.tasks import task_spec
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.factories import memory_estimate  # noqa: E402
+from recipes.hgg import Config  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "hgg.py"
 

@@ -19,6 +19,7 @@ Run: .venv/bin/python benchmarks/target_clip.py RUN_DIR [RUN_DIR ...]
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
@@ -26,9 +27,13 @@ import yaml
 from omegaconf import OmegaConf
 from results_file import load_results, merge_results
 
-from recipes import hgg
-from recipes.factories import make_agent, make_buffer
 from torchrl_hgg import make_env
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes import hgg  # noqa: E402
+from recipes.factories import make_agent, make_buffer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -33,9 +33,7 @@ import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from recipes.factories import goal_space_diameter
 from torchrl_hgg import (
     DDPGOptimizerStep,
     HERDDPGLoss,
@@ -45,6 +43,8 @@ from torchrl_hgg import (
     HGGTransform,
     TrajectoryEnergy,
     TrajectoryPool,
+    evaluate,
+    goal_space_diameter,
     make_actor_critic,
     make_env,
     make_goal_env,
@@ -72,14 +72,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
     return parser.parse_args(argv)
-
-
-def evaluate(env, actor, horizon: int) -> tuple[float, float]:
-    """Success and final goal distance of the deterministic actor on the target distribution."""
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        final = env.rollout(horizon, actor, break_when_any_done=False)[..., -1]["next"]
-    distance = (final["achieved_goal"] - final["desired_goal"]).norm(dim=-1)
-    return final["is_success"].float().mean().item(), distance.mean().item()
 
 
 def mean_losses(losses: list) -> tuple[float, float]:
@@ -166,7 +158,7 @@ def train(args: argparse.Namespace) -> dict:
         proposer = HGGGoalProposer(actor, critic, TrajectoryPool(), goal_noise_std=0.05,
             goal_noise_dims=spec.goal_noise_dims, generator=torch.Generator().manual_seed(seed),
             d_max=goal_space_diameter(eval_env, spec.diameter_resets))  # fmt: skip
-        env.append_transform(HGGTransform(proposer, reward_fn, feed_pool=False))
+        env = env.append_transform(HGGTransform(proposer, reward_fn, feed_pool=False))
 
     frames_per_batch = K * horizon
     # Building a Collector calls the policy once (to find its output keys): fork_rng keeps that

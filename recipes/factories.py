@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,18 +12,30 @@ from tensordict.nn import TensorDictSequential
 from torchrl.envs import EnvBase
 from torchrl.record.loggers import get_logger
 
-from torchrl_hgg import env_id, make_env, make_reward_fn
+from recipes.tasks import (
+    env_kwargs,
+    make_run_env,
+    run_env_id,
+    run_reward_fn,
+    run_reward_range,
+    run_task_spec,
+    success_info_key,
+)
+from torchrl_hgg import env_id, make_env, make_goal_env, make_reward_fn
 from torchrl_hgg.checkpoint import Checkpoint, RandomState, StateOf
 from torchrl_hgg.curriculum import CurriculumGoalProposer
 from torchrl_hgg.cycle import TrainingCycle
 from torchrl_hgg.distances import (
     GridGeodesicDistance,
     PolylineDistance,
-    estimate_goal_diameter,
     euclidean_distance,
+    goal_space_diameter,
 )
 from torchrl_hgg.energy import TrajectoryEnergy
+from torchrl_hgg.envs import env_rng_states, gym_envs, set_env_rng_states
+from torchrl_hgg.envs.maze import maze_distance, maze_of
 from torchrl_hgg.envs.tasks import task_spec
+from torchrl_hgg.evaluation import Evaluator
 from torchrl_hgg.exploration import HERExploration
 from torchrl_hgg.loss import HERDDPGLoss
 from torchrl_hgg.networks import make_actor_critic
@@ -67,8 +80,8 @@ def memory_estimate(cfg) -> tuple[float, str]:
     length, with each step's observations and goals now and next, its action,
     reward and flags, in float32 (dimensions read from one probe env's specs).
     """
-    spec = task_spec(cfg.task, cfg.distribution)
-    probe = make_env(cfg.task, cfg.distribution, num_envs=1, seed=0)
+    spec = run_task_spec(cfg)
+    probe = make_run_env(cfg, num_envs=1, seed=0)
     obs_dim = probe.observation_spec["observation"].shape[-1]
     goal_dim = probe.observation_spec["desired_goal"].shape[-1]
     action_dim = probe.action_spec.shape[-1]
@@ -97,16 +110,8 @@ def available_megabytes() -> float | None:
 
 def make_envs(cfg):
     """The exploration envs (one rollout batch) and the evaluation envs on the targets."""
-    train_env = make_env(
-        cfg.task, cfg.distribution, num_envs=cfg.rollout_batch, seed=cfg.seed, device=cfg.device
-    )
-    eval_env = make_env(
-        cfg.task,
-        cfg.distribution,
-        num_envs=cfg.eval_episodes,
-        seed=eval_seed(cfg),
-        device=cfg.device,
-    )
+    train_env = make_run_env(cfg, num_envs=cfg.rollout_batch, seed=cfg.seed, device=cfg.device)
+    eval_env = make_run_env(cfg, num_envs=cfg.eval_episodes, seed=eval_seed(cfg), device=cfg.device)
     return train_env, eval_env
 
 
@@ -125,6 +130,25 @@ def make_logger(cfg, out):
 def eval_seed(cfg) -> int:
     # Test episodes draw from their own stream, apart from the exploration envs'.
     return cfg.seed + 1_000_003
+
+
+def make_evaluator(cfg, eval_env: EnvBase, actor, *, horizon: int) -> Evaluator:
+    """The recipe's evaluator: ``eval_episodes`` test episodes, here or in a worker."""
+    return Evaluator(
+        eval_env,
+        actor,
+        horizon,
+        background=cfg.background_eval,
+        create_env_fn=functools.partial(
+            make_goal_env,
+            run_env_id(cfg),
+            num_envs=cfg.eval_episodes,
+            seed=eval_seed(cfg),
+            success_info_key=success_info_key(cfg),
+            **env_kwargs(cfg),
+        ),
+        threads=cfg.threads,
+    )
 
 
 def env_dims(env: EnvBase) -> tuple[int, int, int, torch.Tensor, torch.Tensor]:
@@ -148,7 +172,13 @@ def make_agent(cfg, env: EnvBase):
         hidden_sizes=(cfg.hidden_size,) * cfg.hidden_layers,
         device=cfg.device,
     )
-    loss = HERDDPGLoss(nets.actor, nets.critic, gamma=cfg.gamma, action_l2=cfg.action_l2)
+    loss = HERDDPGLoss(
+        nets.actor,
+        nets.critic,
+        gamma=cfg.gamma,
+        action_l2=cfg.action_l2,
+        reward_range=run_reward_range(cfg, run_reward_fn(cfg)),
+    )
     optimizer_step = DDPGOptimizerStep(
         loss,
         obs_normalizer=nets.obs_normalizer,
@@ -164,10 +194,10 @@ def make_agent(cfg, env: EnvBase):
 
 def make_buffer(cfg, sample_keys=None) -> tuple[TrajectoryReplayBuffer, HERSampler]:
     """The HER replay buffer; a minibatch carries ``sample_keys`` (all stored keys if None)."""
-    reward_fn = make_reward_fn(env_id(cfg.task, cfg.distribution))
+    reward_fn = run_reward_fn(cfg)
     energy_fn = None
     if cfg.prioritization == "energy":
-        spec = task_spec(cfg.task, cfg.distribution)
+        spec = run_task_spec(cfg)
         energy_fn = TrajectoryEnergy(
             goal_kind=spec.goal_kind,
             height_index=spec.height_index,
@@ -218,6 +248,8 @@ def make_goal_distances(cfg, env: EnvBase) -> GoalDistances:
         sim = gym_envs(env)[0].unwrapped
         if cfg.distance == "crafted":
             chosen = PolylineDistance(torch.as_tensor(sim.detour_polyline()))
+        elif maze_of(sim) is not None:  # a gymnasium-robotics maze: around its own walls
+            chosen = maze_distance(sim, spacing=cfg.graph_spacing, stencil=cfg.graph_stencil)
         else:
             chosen = GridGeodesicDistance(
                 *sim.table_workspace(),
@@ -231,16 +263,6 @@ def make_goal_distances(cfg, env: EnvBase) -> GoalDistances:
     return GoalDistances(euclidean_distance, chosen, chosen, chosen)
 
 
-def goal_space_diameter(eval_env: EnvBase, resets: int = 5, distance=euclidean_distance) -> float:
-    """d_max of L*, from initial achieved goals and goals of the target distribution."""
-    goals = []
-    for _ in range(resets):
-        td = eval_env.reset()
-        goals += [td["achieved_goal"], td["desired_goal"]]
-    samples = torch.cat(goals).reshape(-1, goals[0].shape[-1])
-    return estimate_goal_diameter(samples, distance=distance)
-
-
 def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase) -> HGGTransform:
     """The goal-proposal transform, appended to ``train_env``, with ``cfg.method``'s proposer.
 
@@ -252,7 +274,7 @@ def make_goal_proposal(cfg, nets, train_env: EnvBase, eval_env: EnvBase) -> HGGT
         if cfg.method == "curriculum"
         else make_hgg_proposer(cfg, nets, eval_env)
     )
-    transform = HGGTransform(proposer, make_reward_fn(env_id(cfg.task, cfg.distribution)))
+    transform = HGGTransform(proposer, run_reward_fn(cfg))
     train_env.append_transform(transform)
     return transform
 
@@ -263,7 +285,7 @@ def make_hgg_proposer(cfg, nets, eval_env: EnvBase) -> HGGGoalProposer:
     pool = TrajectoryPool(
         cfg.pool_size, threshold=cfg.pool_threshold, distance=distances.pool_filter
     )
-    spec = task_spec(cfg.task, cfg.distribution)
+    spec = run_task_spec(cfg)
     generator = torch.Generator().manual_seed(cfg.seed)
     proposer = HGGGoalProposer(
         nets.actor,
@@ -271,6 +293,7 @@ def make_hgg_proposer(cfg, nets, eval_env: EnvBase) -> HGGGoalProposer:
         pool,
         d_max=goal_space_diameter(eval_env, spec.diameter_resets, distances.diameter),
         gamma=cfg.gamma,
+        reward_range=run_reward_range(cfg, run_reward_fn(cfg)),
         c=cfg.hgg_c,
         L=cfg.hgg_L,
         goal_noise_std=cfg.goal_noise if spec.goal_noise_dims else 0.0,
@@ -329,7 +352,7 @@ def make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_ste
         buffer,
         optimizer_step,
         episodes=cfg.episodes,
-        horizon=task_spec(cfg.task, cfg.distribution).horizon,
+        horizon=run_task_spec(cfg).horizon,
         updates_per_episode=cfg.updates_per_episode,
         warmup_steps=cfg.warmup_steps,
         schedule=cfg.schedule,
@@ -385,23 +408,8 @@ def _upgrade_first_format(state: dict) -> dict:
     return {"format": 2, "components": components, "counters": counters}
 
 
-def gym_envs(env: EnvBase):
-    """The gymnasium envs inside a TorchRL env made by :func:`make_env`."""
-    base = env.base_env._env
-    return list(getattr(base, "envs", [base]))
-
-
-def env_rng_states(env: EnvBase) -> list[dict]:
-    return [e.unwrapped.np_random.bit_generator.state for e in gym_envs(env)]
-
-
-def set_env_rng_states(env: EnvBase, states: list[dict]) -> None:
-    for e, state in zip(gym_envs(env), states, strict=True):
-        e.unwrapped.np_random.bit_generator.state = state
-
-
 def episode_length(cfg) -> int:
-    return task_spec(cfg.task, cfg.distribution).horizon
+    return run_task_spec(cfg).horizon
 
 
 def seed_everything(seed: int) -> None:

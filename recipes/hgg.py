@@ -30,8 +30,9 @@ import time
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
+import gymnasium as gym
 import hydra
 import torch
 import yaml
@@ -42,8 +43,19 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from tqdm import tqdm
 
-from recipes.evaluation import make_evaluator
-from recipes.factories import (
+from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id
+from torchrl_hgg._validation import check_choice
+from torchrl_hgg.checkpoint import Checkpoint
+from torchrl_hgg.cycle import NormalizerData, Schedule
+from torchrl_hgg.envs.maze import maze_of
+from torchrl_hgg.envs.tasks import task_spec
+from torchrl_hgg.matching import task_set_distance
+from torchrl_hgg.oracle import OracleEstimator
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.factories import (  # noqa: E402
     DISTANCE_PLACEMENTS,
     DISTANCES,
     available_megabytes,
@@ -52,21 +64,24 @@ from recipes.factories import (
     make_buffer,
     make_checkpoint,
     make_envs,
+    make_evaluator,
     make_goal_proposal,
     make_logger,
     make_training_cycle,
     memory_estimate,
     seed_everything,
 )
-from recipes.plot import plot_curves, plot_goals
-from recipes.progress import ProgressLog
-from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id
-from torchrl_hgg._validation import check_choice
-from torchrl_hgg.checkpoint import Checkpoint
-from torchrl_hgg.cycle import NormalizerData, Schedule
-from torchrl_hgg.envs.tasks import task_spec
-from torchrl_hgg.matching import task_set_distance
-from torchrl_hgg.oracle import OracleEstimator
+from recipes.plot import plot_curves, plot_goals  # noqa: E402
+from recipes.progress import ProgressLog  # noqa: E402
+from recipes.tasks import (  # noqa: E402
+    check_registered,
+    env_kwargs,
+    goal_dim,
+    is_gym_id,
+    run_reward_fn,
+    run_success_fn,
+    run_task_spec,
+)
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
 METHODS = ("hgg", "her", "curriculum")
@@ -79,8 +94,26 @@ class Config:
     """Every key of the recipe, with the paper's values as defaults (appendix C; docs/design.md)."""
 
     # --- env: which task distribution (torchrl_hgg/envs/tasks.py) ---
-    task: str = "FetchPush"  # one of torchrl_hgg.TASKS
-    distribution: str = "interval"  # interval (B.1) | standard (D.2) | obstacle (B.3) | curriculum
+    # One of torchrl_hgg.TASKS, or any registered gymnasium goal-env id (PointMaze_UMaze-v3,
+    # FetchPush-v4, ...: docs/env_contract.md), whose facts are read off the env.
+    task: str = "FetchPush"
+    # interval (B.1) | standard (D.2) | obstacle (B.3) | curriculum; a gymnasium id has its
+    # simulator's own (standard). None: interval for the paper's tasks, standard for an id.
+    distribution: Optional[str] = None  # noqa: UP045
+    # A gymnasium id's gymnasium.make arguments, e.g. +env_kwargs.continuing_task=true.
+    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # Steps per episode; None: the task's (a gymnasium id's time limit). It must equal the
+    # env's time limit (docs/env_contract.md).
+    horizon: Optional[int] = None  # noqa: UP045
+    # [low, high] reward of a step, whose returns clip TD targets and HGG's values; None:
+    # read off the env's reward ({-1, 0} on the paper's tasks, {0, 1} on the mazes).
+    reward_range: Optional[list[float]] = None  # noqa: UP045
+    # Goal coordinates of HGG's exploration noise; None: the task's (x, y of the paper's
+    # position goals; none for a gymnasium id).
+    goal_noise_dims: Optional[list[int]] = None  # noqa: UP045
+    # The goal coordinate of the height in EBP's potential energy; None: the task's (z of
+    # the paper's position goals; none for a gymnasium id, whose energy is then kinetic).
+    energy_height_index: Optional[int] = None  # noqa: UP045
     # Seeds torch, numpy, python, the exploration envs and (offset) the test envs. A batch
     # seeds its env i with seed + i, so seeds s and s + 1 share all but one env's task stream.
     seed: int = 0
@@ -155,7 +188,9 @@ class Config:
     # Euclidean) | initial_state_term (the authors' code: the initial-state term,
     # d_max and the pool filter; the goal term stays Euclidean).
     distance_placement: str = "goal_term"
-    graph_spacing: float = 0.025  # distance=graph: grid step (about 560 points on the table)
+    # distance=graph: grid step (0.025: about 560 points on the table; a maze needs a
+    # coarser one, e.g. 0.1 on PointMaze_UMaze, about 560 points on its free cells)
+    graph_spacing: float = 0.025
     graph_stencil: int = 2  # distance=graph: largest grid offset of an edge (1: 8 neighbours)
 
     # --- curriculum: goals with alpha <= f(pi, g) <= 1 - alpha (torchrl_hgg/curriculum.py) ---
@@ -194,6 +229,50 @@ ConfigStore.instance().store(name="hgg_config", node=Config)
 LOGGERS = ("", "csv", "tensorboard", "wandb", "mlflow")
 
 
+def check_task(cfg: Config) -> None:
+    """The paper's (task, distribution) pair, or a registered gymnasium goal-env id."""
+    if not is_gym_id(cfg):
+        if cfg.distribution is None:
+            cfg.distribution = "interval"
+        check_choice("distribution", cfg.distribution, DISTRIBUTIONS)
+        env_id(cfg.task, cfg.distribution)  # raises for pairs the paper does not define
+        if cfg.env_kwargs:
+            raise ValueError(
+                f"env_kwargs={dict(cfg.env_kwargs)} applies to a gymnasium id; {cfg.task} is one "
+                "of the paper's tasks, whose envs take none."
+            )
+        return
+    if cfg.distribution not in (None, "standard"):
+        raise ValueError(
+            f"task={cfg.task!r} is a gymnasium id, which has its simulator's own distribution: "
+            f"distribution={cfg.distribution!r} cannot apply (leave it out, or standard)."
+        )
+    cfg.distribution = "standard"
+    try:
+        check_registered(cfg.task)
+    except ValueError as error:
+        raise ValueError(
+            f"Unknown task {cfg.task!r}: neither one of the paper's tasks "
+            f"({', '.join(TASKS)}) nor a registered gymnasium id ({error})"
+        ) from None
+    maze = maze_of(gym.make(cfg.task, **env_kwargs(cfg)))
+    for name, value, needs in (
+        ("method", cfg.method, "curriculum needs the paper's oracle envs"),
+        (
+            "distance",
+            cfg.distance,
+            "crafted reads the paper's wall; graph the paper's table or a maze map",
+        ),
+    ):
+        allowed = ("hgg", "her") if name == "method" else ("euclidean", "graph")[: 1 + bool(maze)]
+        if value not in allowed:
+            raise ValueError(
+                f"{name}={value!r} is not available for a gymnasium id ({needs}); "
+                f"allowed: {', '.join(allowed)}."
+            )
+    run_task_spec(cfg)  # refuses an env that breaks the contract, in one message
+
+
 def check_config(cfg: Config) -> None:
     """Stop before any work on values the run cannot use."""
     known = {field.name for field in dataclasses.fields(Config)}
@@ -207,9 +286,21 @@ def check_config(cfg: Config) -> None:
     def choice(name, allowed):
         check_choice(name, getattr(cfg, name), allowed)
 
-    choice("task", TASKS)
-    choice("distribution", DISTRIBUTIONS)
-    env_id(cfg.task, cfg.distribution)  # raises for pairs the paper does not define
+    check_task(cfg)
+    if cfg.goal_noise_dims is not None and not all(
+        0 <= i < goal_dim(cfg) for i in cfg.goal_noise_dims
+    ):
+        raise ValueError(
+            f"goal_noise_dims={list(cfg.goal_noise_dims)} must index {cfg.task}'s "
+            f"{goal_dim(cfg)} goal coordinates."
+        )
+    if cfg.energy_height_index is not None and not 0 <= cfg.energy_height_index < goal_dim(cfg):
+        raise ValueError(
+            f"energy_height_index={cfg.energy_height_index} must index {cfg.task}'s "
+            f"{goal_dim(cfg)} goal coordinates."
+        )
+    if cfg.horizon is not None and cfg.horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {cfg.horizon}.")
     choice("method", METHODS)
     choice("prioritization", PRIORITIZATIONS)
     choice("her_strategy", HER_STRATEGIES)
@@ -238,7 +329,11 @@ def check_config(cfg: Config) -> None:
             f"method='curriculum' needs the oracle's fixed initial state (appendix B.4); "
             f"{cfg.task}-{cfg.distribution} draws its initial states: use distribution=curriculum."
         )
-    if cfg.distance == "graph" and not task_spec(cfg.task, cfg.distribution).moves_table_object:
+    if (
+        cfg.distance == "graph"
+        and not is_gym_id(cfg)  # check_task allowed graph for a gymnasium id with a maze
+        and not task_spec(cfg.task, cfg.distribution).moves_table_object
+    ):
         raise ValueError(
             f"distance='graph' is a grid over the table around its obstacles; {cfg.task} moves "
             "no object over a table (use FetchPush, FetchPickAndPlace or FetchSlide, or "
@@ -322,7 +417,7 @@ def check_config(cfg: Config) -> None:
         raise ValueError(f"out={cfg.out!r} cannot be written here ({out_parent} is not writable).")
     if cfg.warmup_steps < 0:
         raise ValueError(f"warmup_steps must be >= 0, got {cfg.warmup_steps}.")
-    spec = task_spec(cfg.task, cfg.distribution)
+    spec = run_task_spec(cfg)
     if cfg.prioritization == "energy" and spec.energy_clip is None:
         raise ValueError(
             f"prioritization='energy' needs position or quaternion goals; {cfg.task} has "
@@ -347,6 +442,11 @@ def check_config(cfg: Config) -> None:
             "normalizer_next_observation": False,
             "goal_noise_empty_pool": False,
             "distance": "euclidean",
+            "env_kwargs": {},
+            "horizon": None,
+            "reward_range": None,
+            "goal_noise_dims": None,
+            "energy_height_index": None,
             "distance_placement": "goal_term",
             "graph_spacing": 0.025,
             "graph_stencil": 2,
@@ -440,6 +540,7 @@ def train(cfg: Config) -> Path:
 
     # Envs, agent, replay buffer, goal proposal (HGG or curriculum: HER explores toward the targets)
     train_env, eval_env = make_envs(cfg)
+    success_fn = run_success_fn(run_reward_fn(cfg))
     nets, loss_module, optimizer_step, exploration = make_agent(cfg, train_env)
     buffer, sampler = make_buffer(cfg, sample_keys=loss_module.in_keys)  # what updates read
     proposal = make_goal_proposal(cfg, nets, train_env, eval_env) if cfg.method != "her" else None
@@ -489,7 +590,7 @@ def train(cfg: Config) -> Path:
             first = episodes[:, 0]
             targets = first.get("target_goal", first["desired_goal"])
             goals = first["desired_goal"]
-            reached = sampler.reward_fn(episodes["next", "achieved_goal"][:, -1], targets) == 0
+            reached = success_fn(episodes["next", "achieved_goal"][:, -1], targets)
             row = {
                 "epoch": cycle_index // cfg.cycles,
                 "cycle": cycle_index,

@@ -37,6 +37,7 @@ import sys
 import warnings
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 
 import matplotlib
 
@@ -47,7 +48,14 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from torchrl_hgg.envs.tasks import GoalKind, task_spec  # noqa: E402  (registers the task ids)
+from torchrl_hgg import TASKS  # noqa: E402
+from torchrl_hgg.envs.maze import maze_layout, maze_of  # noqa: E402
+from torchrl_hgg.envs.tasks import GoalKind  # noqa: E402
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.tasks import check_registered, run_task_spec  # noqa: E402
 
 
 def read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -262,9 +270,13 @@ def summary_table(run_dirs: list[Path], threshold: float = 0.5, label_keys=()) -
 
 
 def obstacle_boxes(run_dir: Path) -> np.ndarray:
-    """The walls of the run's task, ``[n, 2, 3]`` in world coordinates (none for most tasks)."""
-    config = yaml.safe_load((run_dir / "config.yaml").read_text())
-    spec = task_spec(config.get("task", "FetchPush"), config.get("distribution", "interval"))
+    """The walls of the run's task, ``[n, 2, 3]`` in world coordinates (none for most tasks;
+    a maze's wall cells as ``[n, 2, 2]`` boxes in its plane)."""
+    spec = run_spec(run_dir)
+    if spec.distribution == "standard" and spec.task not in TASKS:  # a gymnasium id
+        check_registered(spec.task)
+        maze = maze_of(gym.make(spec.task, **dict(spec.kwargs)))
+        return np.zeros((0, 2, 2)) if maze is None else maze_layout(maze)[2].numpy()
     if spec.kwargs.get("wall") is None:
         return np.zeros((0, 2, 3))
     return gym.make(spec.env_id).unwrapped.obstacle_boxes()
@@ -320,7 +332,10 @@ def proposal_distances(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def run_spec(run_dir: Path):
     config = yaml.safe_load((run_dir / "config.yaml").read_text())
-    return task_spec(config.get("task", "FetchPush"), config.get("distribution", "interval"))
+    # Keys of runs made before a key existed take its default.
+    defaults = {"task": "FetchPush", "distribution": "interval", "env_kwargs": {}}
+    defaults |= {"horizon": None, "goal_noise_dims": None}
+    return run_task_spec(SimpleNamespace(**(defaults | config)))
 
 
 def goal_kind(run_dir: Path) -> GoalKind:
@@ -380,7 +395,7 @@ def plot_goals(run_dir: Path, out: Path):
     # Goals that leave the table plane (pick and place: 5 cm or more) get a side view of their height.
     height = (
         position
-        and bool(proposals)
+        and "goal_2" in proposals
         and np.ptp(np.concatenate([proposals["goal_2"], proposals["target_2"]])) > 0.05
     )
     panels = (3 if height else 2) if position else 1  # orientations have no plane to draw
@@ -401,10 +416,12 @@ def plot_goals(run_dir: Path, out: Path):
                 proposals[tx], proposals[ty], c="red", marker="x", s=16, zorder=3, label="targets"
             )
         fig.colorbar(points, ax=list(axes[:-1]), label="cycle")
-        for low, high in obstacle_boxes(run_dir):
+        for index, (low, high) in enumerate(obstacle_boxes(run_dir)):
+            # One legend entry for all of a maze's wall cells.
+            label = "wall" if index == 0 else None
             plane.add_patch(
                 Rectangle(
-                    (low[0], low[1]), high[0] - low[0], high[1] - low[1], color="0.4", label="wall"
+                    (low[0], low[1]), high[0] - low[0], high[1] - low[1], color="0.4", label=label
                 )
             )
         plane.set_aspect("equal", adjustable="datalim")

@@ -57,8 +57,12 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from recipes.plot import differing_keys, plot_curves
 from torchrl_hgg.checkpoint import Checkpoint
+
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes.plot import differing_keys, plot_curves  # noqa: E402
 
 RECIPE = Path(__file__).resolve().parent / "hgg.py"
 METHODS = {
@@ -244,7 +248,8 @@ def oracle_seconds_per_cycle(values: dict[str, str]) -> float:
     from torchrl_hgg.envs.tasks import task_spec
 
     cfg = Config()
-    spec = task_spec(values.get("task", cfg.task), values.get("distribution", cfg.distribution))
+    # The curriculum exists for the paper's tasks only, whose distribution defaults to interval.
+    spec = task_spec(values.get("task", cfg.task), values.get("distribution") or "interval")
     if values.get("oracle_estimator", cfg.oracle_estimator) == "exact":
         samples = int(values.get("oracle_samples", cfg.oracle_samples))
         rollouts = samples * int(values.get("curriculum_candidates", cfg.curriculum_candidates))

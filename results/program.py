@@ -87,6 +87,13 @@ PROBES_B = (
           ("task=FetchSlide", "epochs=1", "cycles=20")),
 )  # fmt: skip
 
+# Issue #42: the recipe on gymnasium-robotics' own ids. PointMaze's U: the simulator's
+# own distribution (start and goal in random free cells), and a far one (start at the
+# foot of the U, goal at its other end: 2 apart in a straight line, about 6 around
+# the wall). Budget: the 60-cycle probe of HGG seed 0 on the simulator's own.
+UMAZE_FAR = "+env_kwargs.maze_map=[[1,1,1,1,1],[1,g,0,0,1],[1,1,1,0,1],[1,r,0,0,1],[1,1,1,1,1]]"
+MAZE = ("epochs=1", "cycles=60", "checkpoint_every=1")
+
 LANES = {
     "a": (
         Sweep(14, "results/fetchpush_obstacle", ("hgg+ebp",), (0, 1, 2),
@@ -125,6 +132,13 @@ LANES = {
         # Step 5 (D.2): the simulator's own distributions.
         Sweep(17, "results/fetchslide_standard", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchSlide", "distribution=standard", "epochs=1", "cycles=120")),
+        Sweep(42, "results/pointmaze_umaze", ("hgg", "her"), (0, 1, 2),
+              ("task=PointMaze_UMaze-v3", *MAZE)),
+        # gymnasium-robotics' own FetchPush through the recipe's gymnasium-id path, with
+        # the paper's goal noise on x, y and EBP's height: beside results/fetchpush_standard.
+        Sweep(42, "results/fetchpush_v4", ("hgg+ebp", "her+ebp"), (0, 1),
+              ("task=FetchPush-v4", "goal_noise_dims=[0,1]", "energy_height_index=2",
+               "epochs=1", "cycles=80", "checkpoint_every=1")),
     ),
     "b": (
         Sweep(14, "results/fetchpush_obstacle", ("hgg+ebp",), (0, 1, 2),
@@ -158,6 +172,8 @@ LANES = {
         Sweep(17, "results/fetchpickandplace_standard", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPickAndPlace", "distribution=standard", "epochs=1", "cycles=120",
                "checkpoint_every=1")),
+        Sweep(42, "results/pointmaze_umaze_far", ("hgg", "her"), (0, 1, 2),
+              ("task=PointMaze_UMaze-v3", UMAZE_FAR, *MAZE)),
     ),
 }  # fmt: skip
 

@@ -28,7 +28,10 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from recipes import hgg
+# recipes/ is not an installed package: importing it needs the repository root on the path.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from recipes import hgg  # noqa: E402
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
 

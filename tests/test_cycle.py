@@ -246,8 +246,10 @@ def test_env_that_replaces_terminal_observations_is_refused():
 
 
 @pytest.mark.parametrize("schedule", ["cycle", "episode"])
-def test_horizon_shorter_than_the_time_limit_still_stores_whole_episodes(schedule):
-    # The point env's time limit is 20 steps; 10-step episodes end at the horizon.
+def test_a_horizon_other_than_the_time_limit_is_refused_up_front(schedule):
+    """The point env's time limit is 20 steps. 10-step episodes never end for the env, so
+    the transform would offer the HGG pool nothing and HGG would silently be HER (issue
+    #42: the proposer only warned after 10 cycles); 30 would run into the env's reset."""
     pool = TrajectoryPool(pool_size=100, threshold=0.0)
     proposer = HGGGoalProposer(
         TensorDictModule(
@@ -268,23 +270,19 @@ def test_horizon_shorter_than_the_time_limit_still_stores_whole_episodes(schedul
     buffer = TrajectoryReplayBuffer(
         sampler=HERSampler(point_reward_fn()), capacity=100, batch_size=8
     )
-    cycle = TrainingCycle(
-        env,
-        VersionedPolicy(step),
-        buffer,
-        step,
-        episodes=4,
-        horizon=10,
-        warmup_steps=0,
-        updates_per_episode=1,
-        schedule=schedule,
-    )
-    for _ in range(2):
-        cycle.run()
-    assert len(buffer) == 8 and buffer[:].batch_size == (8, 10)
-    assert bool(buffer[:]["next", "truncated"][:, -1].all())
-    # The env never said done: the transform offered nothing (the proposer warns about it).
-    assert pool.offered == 0
+    for horizon in (10, 30):
+        with pytest.raises(ValueError, match=f"horizon={horizon} but the env ends its episodes after 20"):
+            TrainingCycle(
+                env,
+                VersionedPolicy(step),
+                buffer,
+                step,
+                episodes=4,
+                horizon=horizon,
+                warmup_steps=0,
+                updates_per_episode=1,
+                schedule=schedule,
+            )
 
 
 def test_episode_schedule_needs_partial_steps_and_a_batch():
@@ -292,3 +290,91 @@ def test_episode_schedule_needs_partial_steps_and_a_batch():
         make_cycle("episode", env=wrapped_vector_env("DISABLED"))
     with pytest.raises(ValueError, match="give it a batched env"):
         make_cycle("episode", episodes=1, env=make_point_env(seed=0))
+
+
+# Episodes that end early: the point env terminating on success.
+
+
+def terminating_env(num_envs=4, seed=0):
+    # A goal ~0.75 away: moving toward it reaches it in 18 to 20 steps, or not at all.
+    return make_point_env(
+        num_envs=num_envs, seed=seed, terminate_on_success=True, goal_center=(0.25, 0.0)
+    )
+
+
+def check_whole_padded_episodes(episodes):
+    """One episode per row, stopped at its first done, zero after it; returns the lengths."""
+    mask = episodes["collector", "mask"]
+    lengths = mask.sum(-1)
+    assert torch.equal(mask, torch.arange(episodes.shape[1]) < lengths[:, None])
+    done = episodes["next", "done"].squeeze(-1)
+    rows = torch.arange(episodes.shape[0])
+    assert bool(done[rows, lengths - 1].all())
+    assert not bool((done & (torch.arange(episodes.shape[1]) < lengths[:, None] - 1)).any())
+    short = lengths < episodes.shape[1]
+    assert bool(episodes["next", "terminated"].squeeze(-1)[rows, lengths - 1][short].all())
+    # Each step starts where the last one ended: nothing reset inside a row.
+    follows = episodes["observation"][:, 1:] == episodes["next", "observation"][:, :-1]
+    assert bool(follows.all(-1)[mask[:, 1:]].all())
+    assert not episodes.exclude("collector")[~mask].any()
+    return lengths
+
+
+@pytest.mark.parametrize("schedule,num_envs", [("episode", 4), ("cycle", 4), ("cycle", 2)])
+def test_a_terminating_env_stores_each_episode_up_to_its_done(schedule, num_envs):
+    cycle, step, buffer = make_cycle(schedule, num_envs=num_envs, env=terminating_env(num_envs))
+    lengths = []
+    for _ in range(3):
+        episodes = cycle.run()["episodes"]
+        assert episodes.batch_size == (4, HORIZON)
+        lengths.append(check_whole_padded_episodes(episodes))
+    lengths = torch.cat(lengths)
+    assert bool((lengths < HORIZON).any()) and bool((lengths == HORIZON).any())
+    stored = buffer[:]
+    assert torch.equal(stored["collector", "mask"].sum(-1), lengths)
+    assert buffer.num_transitions == int(lengths.sum())
+    assert step.updates == 3 * 4 * 3  # every episode learns, however short
+
+
+def test_warm_up_counts_valid_transitions():
+    cycle, step, buffer = make_cycle(
+        "episode",
+        warmup_steps=4 * HORIZON,
+        env=terminating_env(),
+        policy=TensorDictModule(
+            lambda o, g: (g - o).clamp(-1, 1), ["observation", "desired_goal"], ["action"]
+        ),
+    )
+    cycle.warmup_steps = 0
+    cycle.run()  # goal-directed: some episodes end early
+    assert buffer.num_transitions < len(buffer) * HORIZON
+    cycle.warmup_steps = 4 * HORIZON
+    assert not cycle.warm  # 4 stored episodes, fewer than 4 * 20 transitions
+    cycle.warmup_steps = buffer.num_transitions
+    assert cycle.warm
+
+
+@pytest.mark.parametrize("warmup_steps", [0, 1000], ids=["policy", "random actions"])
+def test_cycle_schedule_rolls_out_fixed_length_episodes_as_it_always_has(warmup_steps):
+    """The cycle now rolls out with break_when_all_done: where no episode ends early, its
+    episodes are bit for bit those of the rollout it always made."""
+    cycle, _, buffer = make_cycle("cycle", warmup_steps=warmup_steps)
+    torch.manual_seed(4)
+    episodes = cycle.run()["episodes"]
+    env = make_point_env(num_envs=4, seed=0)
+    policy = VersionedPolicy(CountingStep()) if warmup_steps == 0 else None
+    torch.manual_seed(4)
+    with torch.no_grad():
+        expected = env.rollout(HORIZON, policy, break_when_any_done=False, set_truncated=True)
+    assert set(episodes.keys(True, True)) == set(expected.keys(True, True))
+    assert all(
+        torch.equal(episodes.get(key), expected.get(key)) for key in expected.keys(True, True)
+    )
+    assert "collector" not in buffer.storage._storage.keys()
+
+
+def test_rollout_normalizer_data_reads_valid_transitions_only():
+    cycle, step, _ = make_cycle("episode", env=terminating_env(), normalizer_data="rollout")
+    lengths = check_whole_padded_episodes(cycle.run()["episodes"])
+    assert bool((lengths < HORIZON).any())
+    assert step.normalizer_rows == lengths.tolist()

@@ -6,7 +6,10 @@ from torchrl_hgg.distances import (
     PolylineDistance,
     estimate_goal_diameter,
     euclidean_distance,
+    goal_space_diameter,
 )
+from torchrl_hgg.envs import env_rng_states, set_env_rng_states
+from torchrl_hgg.testing import make_point_env
 
 
 def test_euclidean_distance_broadcasts():
@@ -29,6 +32,21 @@ def test_estimate_goal_diameter():
         estimate_goal_diameter(torch.zeros(1, 3))
     with pytest.raises(ValueError, match="no distance"):
         estimate_goal_diameter(torch.zeros(4, 3))
+
+
+def test_goal_space_diameter_pools_initial_and_desired_goals_of_the_resets():
+    env = make_point_env(num_envs=4, seed=0)
+    states = env_rng_states(env)
+    diameter = goal_space_diameter(env, resets=3)
+    set_env_rng_states(env, states)
+    resets = [env.reset() for _ in range(3)]
+    goals = torch.cat([td[key] for td in resets for key in ("achieved_goal", "desired_goal")])
+    assert diameter == estimate_goal_diameter(goals)
+    # Starts within 0.05 of (-0.5, 0) and goals within 0.05 of (0.5, 0) per coordinate.
+    assert 0.9 < diameter <= (1.1**2 + 0.1**2) ** 0.5
+    set_env_rng_states(env, states)
+    manhattan = goal_space_diameter(env, resets=3, distance=lambda a, b: (a - b).abs().sum(-1))
+    assert manhattan == estimate_goal_diameter(goals, distance=lambda a, b: (a - b).abs().sum(-1))
 
 
 # A wall like appendix B.3's, in the plane: along x from -0.3 to 0 at y = 0, its

@@ -8,7 +8,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_hgg.episodes import EpisodeAssembler
+from torchrl_hgg.episodes import EpisodeAssembler, pad_episodes
 from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.testing import make_point_env
@@ -96,11 +96,41 @@ def test_flattened_batch_without_ids_is_refused():
         TrajectoryReplayBuffer(sampler=HERSampler(lambda ag, g: ag[..., 0])).extend(batch)
 
 
-def test_episodes_of_different_lengths_are_refused():
+def test_episodes_of_different_lengths_are_padded_with_their_mask():
     frames = tagged_frames()
+    frames["next", "done"] = frames["next", "done"].clone()  # an expanded view: one per env
     frames["next", "done"][0, 2] = True  # env 0's first episode ends after 3 steps
-    with pytest.raises(ValueError, match="episodes of different lengths \\[2, 3, 5\\]"):
-        EpisodeAssembler()(frames)
+    episodes = EpisodeAssembler()(frames)
+    lengths = episodes["collector", "mask"].sum(-1)
+    assert episodes.batch_size == (ENVS * EPISODES + 1, T)
+    assert lengths.tolist() == [3, 2] + [T] * (ENVS * EPISODES - 1)
+    valid = episodes["collector", "mask"]
+    tags = episodes["achieved_goal"]
+    # Valid steps first, each row one episode in order; zeros after its end.
+    assert torch.equal(valid, torch.arange(T) < lengths[:, None])
+    assert bool((tags[..., 0] == tags[:, :1, 0])[valid].all())
+    assert torch.equal(tags[:, 1:, 1][valid[:, 1:]], (tags[:, :-1, 1] + 1)[valid[:, 1:]])
+    assert not episodes.exclude(("collector", "mask"))[~valid].any()
+    last = episodes["next", "done"][torch.arange(len(lengths)), lengths - 1]
+    assert bool(last.all())
+
+
+def test_pad_episodes_validates_lengths_and_masks():
+    episode = tagged_frames()[0, :T]
+    with pytest.raises(ValueError, match="an episode of 5 steps does not fit length=3"):
+        pad_episodes(episode, 3)
+    padded = pad_episodes([episode[:2], episode], T)
+    assert padded["collector", "mask"].sum(-1).tolist() == [2, T]
+    assert bool((pad_episodes(padded, T) == padded).all())  # padded ones stay as they are
+    # Wider than needed (a collector pads to its longest): cut to the length asked for.
+    wider = pad_episodes([episode[:2], episode[:3]], T)
+    assert pad_episodes(wider, 3)["collector", "mask"].sum(-1).tolist() == [2, 3]
+    holes = padded.clone()
+    holes["collector", "mask"][0] = torch.tensor([True, False, True, False, False])
+    with pytest.raises(ValueError, match="of episode 0 is \\[1, 0, 1, 0, 0\\]: each episode"):
+        pad_episodes(holes)
+    # All full: the layout fixed-length episodes are stored in, without a mask.
+    assert ("collector", "mask") not in pad_episodes([episode, episode]).keys(True)
 
 
 def test_real_env_rollout_across_resets():

@@ -184,3 +184,65 @@ def test_bad_hyperparameters_raise(kwargs, match):
     ac = make_actor_critic(3, 2, 2, hidden_sizes=(8,))
     with pytest.raises(ValueError, match=match):
         HERDDPGLoss(ac.actor, ac.critic, **kwargs)
+
+
+@pytest.mark.parametrize("path", ["forward", "losses_and_grads", "manual_losses_and_grads"])
+def test_targets_are_clipped_to_the_returns_of_a_zero_one_reward(path):
+    """A {0, 1} reward (gymnasium-robotics' mazes) has returns in [0, 1 / (1 - gamma)]:
+    clipping to the {-1, 0} range [-50, 0] would zero every target (issue #42)."""
+    ac, loss = make_loss(reward_range=(0.0, 1.0))
+    reward = torch.tensor([[100.0], [-100.0], [1.0], [0.0]])
+    batch = make_batch(4, reward=reward)
+    target = getattr(loss, path)(batch.clone())["target_value"]
+    with torch.no_grad():
+        raw = (reward + 0.98 * ac.critic(ac.actor(batch["next"].clone()))["state_action_value"])
+    assert loss.return_bounds == (0.0, 1 / (1 - 0.98))
+    assert target[0] == pytest.approx(50.0) and target[1] == 0.0
+    torch.testing.assert_close(target, raw.squeeze(-1).clamp(0.0, 1 / (1 - 0.98)))
+
+
+def test_return_bounds_follow_the_value_estimators_gamma():
+    _, loss = make_loss()
+    assert loss.return_bounds == (-1.0 / (1.0 - 0.98), 0.0)  # the constructor's exact gamma
+    loss.make_value_estimator(gamma=0.5)
+    assert loss.return_bounds == (-2.0, 0.0)
+    target = loss(make_batch(4, reward=-torch.ones(4, 1)))["target_value"]
+    assert bool(target.ge(-2.0).all())
+
+
+@pytest.mark.parametrize("path", ["losses_and_grads", "manual_losses_and_grads"])
+def test_direct_paths_refuse_loss_settings_they_do_not_compute(path):
+    from torchrl.objectives import ValueEstimators
+
+    _, loss = make_loss()
+    loss.make_value_estimator(ValueEstimators.TD1, gamma=0.98)
+    with pytest.raises(ValueError, match="TD\\(0\\) targets.*TD1Estimator.*loss_module"):
+        getattr(loss, path)(make_batch())
+    _, loss = make_loss()
+    loss.reduction = "sum"
+    with pytest.raises(ValueError, match="reduction is 'sum'"):
+        getattr(loss, path)(make_batch())
+
+
+def test_reward_range_is_validated():
+    with pytest.raises(ValueError, match="reward_range must be a RewardRange or a \\(low, high\\)"):
+        make_loss(reward_range=3.0)
+    with pytest.raises(ValueError, match="low <= high, got low=1.0, high=0.0"):
+        make_loss(reward_range=(1.0, 0.0))
+
+
+@pytest.mark.parametrize("path", ["forward", "losses_and_grads", "manual_losses_and_grads"])
+def test_no_bootstrap_past_a_terminal_step(path):
+    """An episode that ends early (terminated, e.g. a maze reached with continuing_task=False)
+    has no value after its last step: the target is its reward; a truncated end (the
+    horizon) still bootstraps."""
+    ac, loss = make_loss(reward_range=(0.0, 1.0))
+    batch = make_batch(4, reward=torch.tensor([[1.0], [0.0], [1.0], [0.0]]))
+    batch["next", "terminated"] = torch.tensor([[True], [True], [False], [False]])
+    batch["next", "done"] = torch.tensor([[True], [True], [True], [False]])  # row 2: truncated
+    target = getattr(loss, path)(batch.clone())["target_value"]
+    with torch.no_grad():
+        bootstrap = ac.critic(ac.actor(batch["next"].clone()))["state_action_value"].squeeze(-1)
+    expected = batch["next", "reward"].squeeze(-1) + 0.98 * bootstrap * torch.tensor([0, 0, 1, 1])
+    torch.testing.assert_close(target, expected.clamp(0.0, 1 / (1 - 0.98)))
+    assert target[0] == 1.0 and target[1] == 0.0

@@ -142,8 +142,13 @@ def test_shape_mismatch_and_validation():
     pool = TrajectoryPool()
     pool.extend(*tagged(0, 1)[:1], initial_observation=tagged(0, 1)[1])
     ag, obs = tagged(1, 1, steps=6)
-    with pytest.raises(ValueError, match="same length"):
-        pool.extend(ag, initial_observation=obs)
+    with pytest.raises(
+        ValueError,
+        match="goal dimension 2 does not fit the pool, which stores goals of dimension 3",
+    ):
+        pool.extend(ag[..., :2], initial_observation=obs)
+    with pytest.raises(ValueError, match="lengths must lie in 1 .. 6 .*got \\[7\\]"):
+        pool.extend(ag, initial_observation=obs, lengths=torch.tensor([7]))
     with pytest.raises(ValueError, match="initial_observation"):
         pool.extend(ag, initial_observation=obs[0])
     with pytest.raises(ValueError, match="achieved_goals"):
@@ -155,3 +160,87 @@ def test_shape_mismatch_and_validation():
         TrajectoryPool(threshold=-0.1)
     with pytest.raises(ValueError, match="threshold must be >= 0, got nan"):
         TrajectoryPool(threshold=float("nan"))
+
+
+# Trajectories of any length (episodes that end early).
+
+
+def test_shorter_trajectories_repeat_their_last_goal_and_the_pool_grows():
+    pool = TrajectoryPool(pool_size=4)
+    ag, obs = tagged(0, 2)  # 4 steps: goals (id, t, 0), t = 0 .. 4
+    ag[0, 3:] = -7.0  # past trajectory 0's end: never read
+    assert pool.extend(ag, initial_observation=obs, lengths=torch.tensor([2, 4])).all()
+    goals = pool.trajectories()["achieved_goals"]
+    assert goals[0, :, 1].tolist() == [0, 1, 2, 2, 2] and goals[1, :, 1].tolist() == [0, 1, 2, 3, 4]
+    longer, obs = tagged(2, 1, steps=6)
+    pool.extend(longer, initial_observation=obs)  # a longer one: the stored ones are padded
+    data = pool.trajectories()
+    assert data["achieved_goals"].shape == (3, 7, 3) and data["length"].tolist() == [2, 4, 6]
+    assert data["achieved_goals"][:, -1, 1].tolist() == [2, 4, 6]
+    shorter, obs = tagged(3, 1, steps=1)
+    pool.extend(shorter, initial_observation=obs)  # a shorter one: padded itself
+    assert pool.trajectories()["achieved_goals"][3, :, 1].tolist() == [0, 1, 1, 1, 1, 1, 1]
+    restored = TrajectoryPool(pool_size=4)
+    restored.load_state_dict(pool.state_dict())
+    assert torch.equal(restored.trajectories()["length"], torch.tensor([2, 4, 6, 1]))
+
+
+def test_movement_is_measured_to_each_trajectorys_own_last_goal():
+    pool = TrajectoryPool(threshold=0.5)
+    ag, obs = tagged(0, 2, moved=False)
+    ag[0, 1:, 1] = 1.0  # moves in its first step
+    ag[1, 3:, 1] = 1.0  # "moves" only past its end
+    assert pool.extend(ag, initial_observation=obs, lengths=torch.tensor([1, 2])).tolist() == [
+        True,
+        False,
+    ]
+    with pytest.raises(ValueError, match="lengths must be an integer tensor of shape \\[B=2\\]"):
+        pool.extend(ag, initial_observation=obs, lengths=torch.tensor([1.0, 2.0]))
+
+
+def test_add_reads_padded_episodes_to_their_last_valid_step():
+    t = 5
+    ag = torch.arange(t, dtype=torch.float32)[None, :, None].expand(2, t, 2).clone()
+    mask = torch.tensor([[True, True, False, False, False], [True] * t])
+    rollout = TensorDict(
+        {
+            "achieved_goal": ag * mask[..., None],
+            "observation": torch.zeros(2, t, 3),
+            "next": {"achieved_goal": (ag + 1) * mask[..., None]},
+            "collector": {"mask": mask},
+        },
+        batch_size=[2, t],
+    )
+    pool = TrajectoryPool()
+    pool.add(rollout)
+    data = pool.trajectories()
+    assert data["length"].tolist() == [2, 5]
+    assert data["achieved_goals"][:, :, 0].tolist() == [[0, 1, 2, 2, 2, 2], [0, 1, 2, 3, 4, 5]]
+
+
+def test_proposed_goals_are_steps_the_trajectory_really_achieved():
+    """The goals carry their step (goal = (id, t, 0)): whatever the matching picks on a
+    padded trajectory, the goal and the step it reports are one of its own steps."""
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_hgg.proposer import HGGGoalProposer
+
+    actor = TensorDictModule(
+        lambda o, g: torch.zeros(*o.shape[:-1], 2), ["observation", "desired_goal"], ["action"]
+    )
+    # Values that grow with the flat index: every minimum lies at the end, on the padding.
+    critic = TensorDictModule(
+        lambda o, g, a: torch.arange(o.shape[0], dtype=torch.float32)[:, None],
+        ["observation", "desired_goal", "action"],
+        ["state_action_value"],
+    )
+    pool = TrajectoryPool(pool_size=3)
+    ag, obs = tagged(0, 3, steps=6)
+    pool.extend(ag, initial_observation=obs, lengths=torch.tensor([2, 6, 3]))
+    proposer = HGGGoalProposer(actor, critic, pool, d_max=10.0, reward_range=(-1e9, 1e9))
+    goal = proposer.propose(torch.zeros(3, 3), ag[:, -1])
+    match = proposer.last_match
+    lengths = torch.tensor([2, 6, 3])[match["trajectory"]]
+    assert torch.equal(match["step"], lengths)  # the last real step, not the padding's
+    assert torch.equal(goal[:, 0], match["trajectory"].float())  # its own goal...
+    assert torch.equal(goal[:, 1], match["step"].float())  # ...at the step reported

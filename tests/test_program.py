@@ -29,7 +29,9 @@ def test_every_sweep_sets_only_recipe_keys_and_evaluates_in_place():
         for entry in sweeps:
             argv = entry.argv()
             overrides = argv[argv.index("--") + 1 :]
-            assert {o.split("=", 1)[0] for o in overrides} <= keys, (lane, entry.root)
+            # "+env_kwargs.maze_map=..." sets an entry of the env_kwargs key.
+            named = {o.split("=", 1)[0].lstrip("+").split(".")[0] for o in overrides}
+            assert named <= keys, (lane, entry.root)
             # Two lanes fill the two cores: no evaluation worker beside them.
             assert "background_eval=false" in overrides
 

@@ -142,6 +142,21 @@ def test_value_term_and_clipping():
     assert proposer.L_star == pytest.approx(L / ((1 - GAMMA) * D_MAX))
 
 
+def test_values_are_clipped_to_the_returns_of_a_zero_one_reward():
+    """With a {0, 1} reward the values lie in [0, 1 / (1 - gamma)] (issue #42): the {-1, 0}
+    clip would set every value of a maze critic to 0 and HGG's value term would vanish."""
+    pool = tagged_pool(n=5, steps=6)
+    _, _, default = make_proposer(pool)
+    _, _, proposer = make_proposer(pool, reward_range=(0.0, 1.0))
+    data = pool.trajectories()
+    values = proposer.trajectory_values(data["achieved_goals"], data["initial_observation"])
+    raw = default.trajectory_values  # the same critic, clipped the other way
+    assert values.min() >= 0 and values.max() <= 1.0 / (1 - GAMMA)
+    assert (values == 0).any() and (values > 0).any()
+    clipped = raw(data["achieved_goals"], data["initial_observation"])
+    assert bool(((values > 0) & (clipped < 0)).sum() == 0)  # the two ranges meet only at 0
+
+
 def test_one_batched_critic_call_per_proposal():
     pool = tagged_pool(n=7, steps=5)
     _, critic_net, proposer = make_proposer(pool)

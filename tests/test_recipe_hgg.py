@@ -453,7 +453,7 @@ def _one_error_line(capsys) -> str:
     ("arguments", "message"),
     [
         (["eval_episodes=0"], "hgg.py: error: eval_episodes must be >= 1, got 0."),
-        (["task=FetchPsh"], "hgg.py: error: Unknown task 'FetchPsh'; allowed: FetchPush,"),
+        (["task=FetchPsh"], "hgg.py: error: Unknown task 'FetchPsh': neither one of the paper's tasks (FetchPush,"),
         (["+devices=cuda"], "hgg.py: error: Unknown key(s) devices"),
     ],
 )

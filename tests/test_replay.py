@@ -2,6 +2,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_hgg.episodes import pad_episodes
 from torchrl_hgg.replay import (
     HERSampler,
     HERStrategy,
@@ -50,9 +51,13 @@ class CountingReward:
         return -(achieved_goal != desired_goal).any(-1).float()
 
 
-def make_buffer(capacity=20, batch_size=512, seed=0, reward_fn=None, **sampler_kwargs):
+def make_buffer(
+    capacity=20, batch_size=512, seed=0, reward_fn=None, horizon=None, **sampler_kwargs
+):
     sampler = HERSampler(reward_fn or CountingReward(), **sampler_kwargs)
-    buffer = TrajectoryReplayBuffer(sampler=sampler, capacity=capacity, batch_size=batch_size)
+    buffer = TrajectoryReplayBuffer(
+        sampler=sampler, capacity=capacity, batch_size=batch_size, horizon=horizon
+    )
     buffer.set_rng(torch.Generator().manual_seed(seed))
     return buffer
 
@@ -425,3 +430,284 @@ def test_sample_keys_choose_what_a_minibatch_carries():
     }
     row, step = batch["index"].unbind(-1)
     assert torch.equal(batch["observation"], episodes["observation"][row, step])
+
+
+def plain_buffer(capacity=10):
+    """TorchRL's own buffer with the HER sampler, as examples/ddpg_hgg.py uses it."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity),
+        sampler=HERSampler(point_reward_fn()),
+        batch_size=64,
+    )
+
+
+def test_rows_that_straddle_episodes_are_refused():
+    """Issue #42, finding 6: collector batches stored as they come (rows of 30 frames of
+    20-step episodes) would relabel goals with another episode's."""
+    frames = make_point_env(num_envs=2, seed=0).rollout(30, break_when_any_done=False)
+    buffer = plain_buffer()
+    buffer.extend(frames)
+    with pytest.raises(RuntimeError, match=r"row 0 has a done flag at step 19 of its 30"):
+        buffer.sample()
+    with pytest.raises(RuntimeError, match="TrajectoryReplayBuffer, whose extend cuts"):
+        buffer.sample()  # refused until the rows are replaced
+    flat = plain_buffer(100)
+    flat.extend(frames.reshape(-1))
+    with pytest.raises(RuntimeError, match="storage of single transitions.*TrajectoryReplay"):
+        flat.sample()
+    # Cut into whole episodes, the same frames are fine.
+    whole = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn()), capacity=10)
+    whole.extend(frames)
+    assert whole.sample(8).batch_size == (8,)
+
+
+def test_episode_ends_are_checked_once_per_write():
+    """Issue #42, finding 6: the check reads only the rows written since the last sample."""
+    env = make_point_env(num_envs=2, seed=0)
+    buffer = plain_buffer()
+    buffer.extend(env.rollout(20, break_when_any_done=False))
+    buffer.sample()
+    done = buffer.storage._storage["next", "done"]
+    done[0, 3] = True  # not a write: the rows already checked are not read again
+    buffer.sample()
+    buffer.extend(env.rollout(20, break_when_any_done=False))
+    buffer.sample()  # rows 2 and 3 are whole episodes
+    done[2, 3] = True
+    buffer.sampler.extend(torch.tensor([2]))  # what a write of row 2 reports
+    with pytest.raises(RuntimeError, match="1 stored row.*row 2 has a done flag at step 3"):
+        buffer.sample()
+
+
+# Episodes that end early: padded to T with ("collector", "mask").
+
+
+def variable_episodes(first_id: int, lengths: list[int], horizon: int = T) -> TensorDict:
+    """Tagged episodes of the given lengths, each ending with done, padded to ``horizon``."""
+    full = tagged_episodes(first_id, len(lengths), horizon)
+    full["next", "done"] = torch.zeros(len(lengths), horizon, 1, dtype=torch.bool)
+    episodes = []
+    for row, length in enumerate(lengths):
+        episode = full[row, :length].clone()
+        episode["next", "done"][-1] = True
+        episodes.append(episode)
+    return pad_episodes(episodes, horizon)
+
+
+LENGTHS = [1, 3, 6, 2, 6, 4]
+
+
+@pytest.mark.parametrize("strategy", ["future", "final"])
+@pytest.mark.parametrize("prioritization", ["none", "energy"])
+def test_variable_lengths_draw_valid_steps_and_goals_of_the_episode(strategy, prioritization):
+    buffer = make_buffer(
+        batch_size=6000, her_ratio=1.0, strategy=strategy, prioritization=prioritization
+    )
+    buffer.extend(variable_episodes(0, LENGTHS))
+    batch = buffer.sample()
+    row, step = batch["index"].unbind(-1)
+    length = torch.tensor(LENGTHS)[row]
+    assert bool((step < length).all())  # only valid steps
+    assert torch.equal(batch["achieved_goal"][:, 0], row.float())  # the stored row's own
+    goal = batch["desired_goal"]
+    assert torch.equal(goal[:, 0], row.float())  # the same episode's goal...
+    assert bool((goal[:, 1] > step).all()) and bool((goal[:, 1] <= length).all())  # ...in it
+    if strategy == "final":
+        assert torch.equal(goal[:, 1], length.float())
+    else:  # every later step of its own episode, and only those
+        pairs = set(zip(row.tolist(), step.tolist(), goal[:, 1].long().tolist(), strict=True))
+        expected = {
+            (e, t, g) for e, n in enumerate(LENGTHS) for t in range(n) for g in range(t + 1, n + 1)
+        }
+        assert pairs == expected
+    if prioritization == "energy":
+        # Every step moves the goal by 1 per 0.04 s: each episode's first gain is capped at
+        # 0.5, and the jump to the zeros of its padding counts for nothing.
+        energy = buffer.sampler._energy[: len(LENGTHS)]
+        assert torch.equal(energy, torch.full_like(energy, 0.5))
+    else:  # uniformly over the valid transitions: rows as often as they are long
+        counts = torch.bincount(row, minlength=len(LENGTHS)).float()
+        expected = torch.tensor(LENGTHS) / sum(LENGTHS) * row.numel()
+        assert bool(((counts - expected).abs() < 0.15 * expected + 30).all())
+
+
+def todays_draws(gen, num_stored, batch_size, her_ratio, strategy, energy=None):
+    """The (trajectory, step, goal step) draws of fixed-length episodes, as they always were."""
+    if energy is None:
+        trajectory = torch.randint(num_stored, (batch_size,), generator=gen)
+    else:
+        trajectory = torch.multinomial(energy, batch_size, replacement=True, generator=gen)
+    step = torch.randint(T, (batch_size,), generator=gen)
+    relabel = torch.rand(batch_size, generator=gen) < her_ratio
+    if strategy == "final":
+        return trajectory, step, relabel, torch.full_like(step, T - 1)
+    offset = (torch.rand(batch_size, generator=gen) * (T - step)).long()
+    return trajectory, step, relabel, (step + offset).clamp_(max=T - 1)
+
+
+@pytest.mark.parametrize("strategy", ["future", "final"])
+@pytest.mark.parametrize("prioritization", ["none", "energy"])
+@pytest.mark.parametrize("stored_mask", [False, True], ids=["no mask", "all-true mask"])
+def test_fixed_length_storage_draws_todays_numbers_bit_for_bit(
+    strategy, prioritization, stored_mask
+):
+    """The fast path: full-length episodes, with no mask stored or an all-true one (the short
+    episodes that brought it overwritten), give the batches fixed-length storage always gave."""
+    gen = torch.Generator().manual_seed(3)
+    episodes = goal_episodes(8, 3, gen)
+    episodes["next", "done"] = torch.zeros(8, T, 1, dtype=torch.bool)
+    episodes["next", "done"][:, -1] = True
+    buffer = make_buffer(
+        capacity=8,
+        batch_size=256,
+        horizon=T,
+        reward_fn=point_reward_fn(),
+        her_ratio=0.8,
+        strategy=strategy,
+        prioritization=prioritization,
+    )
+    if stored_mask:
+        short = episodes[:1, :2].clone()
+        short["next", "done"][:, -1] = True  # ends with done: stored padded, with the mask
+        buffer.extend(short)
+        buffer.sample()
+    buffer.extend(episodes[int(stored_mask) :])
+    if stored_mask:
+        buffer.extend(episodes[:1])  # row 0 again: the same rows as without the short one
+        assert bool(buffer.storage._storage["collector", "mask"].all())
+    else:
+        assert "collector" not in buffer.storage._storage.keys()
+    for count in (1, 3):
+        buffer.set_rng(torch.Generator().manual_seed(11))
+        batches = buffer.sample_many(count).reshape(-1)
+        gen = torch.Generator().manual_seed(11)
+        energy = None
+        if prioritization == "energy":
+            energy = TrajectoryEnergy()(
+                episodes["achieved_goal"], episodes["next", "achieved_goal"]
+            )
+            energy = energy.double()
+        draws = [todays_draws(gen, 8, 256, 0.8, strategy, energy) for _ in range(count)]
+        trajectory, step, relabel, goal_step = (
+            torch.cat(parts) for parts in zip(*draws, strict=True)
+        )
+        assert torch.equal(batches["index"], torch.stack([trajectory, step], -1))
+        goal = torch.where(
+            relabel[:, None],
+            episodes["next", "achieved_goal"][trajectory, goal_step],
+            episodes["desired_goal"][trajectory, step],
+        )
+        assert torch.equal(batches["desired_goal"], goal)
+        reward = point_reward_fn()(episodes["next", "achieved_goal"][trajectory, step], goal)
+        assert torch.equal(batches["next", "reward"], reward[:, None])
+
+
+def test_a_short_episode_brings_the_mask_and_the_buffer_counts_valid_steps():
+    buffer = make_buffer(capacity=4, batch_size=256, her_ratio=1.0)
+    buffer.extend(variable_episodes(0, [T, T]).exclude("collector"))
+    buffer.sample()
+    assert "collector" not in buffer.storage._storage.keys() and buffer.num_transitions == 2 * T
+    short = variable_episodes(2, [2]).exclude("collector")[:, :2]  # no mask, ends with done
+    buffer.extend(short)
+    mask = buffer.storage._storage["collector", "mask"]
+    assert mask[:3].sum(-1).tolist() == [T, T, 2] and buffer.num_transitions == 2 * T + 2
+    row, step = buffer.sample()["index"].unbind(-1)
+    assert bool((step[row == 2] < 2).all()) and bool((row == 2).any())
+    # Full episodes written after it get an all-true mask; padding is zeros.
+    buffer.extend(variable_episodes(3, [T]).exclude("collector"))
+    assert mask[3].all() and not buffer.storage._storage[2, 2:].exclude("collector", "index").any()
+
+
+def test_episodes_that_do_not_fit_are_refused_with_the_fix():
+    buffer = make_buffer()
+    buffer.extend(tagged_episodes(0, 2))
+    with pytest.raises(
+        ValueError,
+        match=f"an episode of {T + 2} steps is longer than the buffer's T={T} \\(the length of the first",
+    ):
+        buffer.extend(tagged_episodes(0, 2, horizon=T + 2))
+    with pytest.raises(
+        ValueError, match="an episode of 8 steps is longer .*horizon=<the env's time"
+    ):
+        buffer.extend(variable_episodes(0, [8, 3], horizon=9))
+    # Wider than T but no episode longer (a collector pads to its longest): cut to T.
+    buffer.extend(variable_episodes(5, [3, 4], horizon=9))
+    assert buffer.storage._storage["collector", "mask"][2:4].sum(-1).tolist() == [3, 4]
+    cut = tagged_episodes(0, 2)[:, :3]  # an episode that did not end: not whole
+    cut["next", "done"] = torch.zeros(2, 3, 1, dtype=torch.bool)
+    with pytest.raises(
+        ValueError,
+        match=f"episodes of 3 steps without a \\('collector', 'mask'\\) do not end with \\('next', 'done'\\).*T={T}",
+    ):
+        buffer.extend(cut)
+    sized = TrajectoryReplayBuffer(sampler=HERSampler(CountingReward()), horizon=10)
+    sized.extend(variable_episodes(0, [4], horizon=4))  # the first write is padded to horizon
+    assert sized.storage._storage.shape[1] == 10
+    with pytest.raises(
+        ValueError,
+        match="mask_key='valid' but its HERSampler reads mask_key=\\('collector', 'mask'\\)",
+    ):
+        TrajectoryReplayBuffer(sampler=HERSampler(CountingReward()), mask_key="valid")
+
+
+def test_whole_episode_check_reads_the_mask():
+    buffer = make_buffer()
+    episodes = variable_episodes(0, [3, T])
+    buffer.extend(episodes)
+    buffer.sample()  # done at each episode's last valid step: whole episodes
+    episodes["next", "done"][1, 1] = True
+    buffer.extend(episodes)
+    with pytest.raises(
+        RuntimeError, match="row 3 has a done flag at step 1 of its 6, before its last valid one"
+    ):
+        buffer.sample()
+    holes = variable_episodes(0, [3])
+    holes["collector", "mask"][0, 1] = False
+    with pytest.raises(ValueError, match="mask'\\) of episode 0 is \\[1, 0, 1, 0, 0, 0\\]"):
+        make_buffer().extend(holes)
+    buffer.storage._storage["collector", "mask"][2, 1] = False
+    buffer.sampler.extend(torch.tensor([2]))  # what a write of row 2 reports
+    with pytest.raises(ValueError, match="mask'\\) of stored row 2 is \\[1, 0, 1, 0, 0, 0\\]"):
+        buffer.sample()
+
+
+def test_state_dict_with_a_mask_resumes_exactly(tmp_path):
+    buffer = make_buffer(prioritization="energy")
+    buffer.extend(variable_episodes(0, LENGTHS))
+    torch.save(buffer.state_dict(), tmp_path / "buffer.pt")
+    restored = make_buffer(prioritization="energy")
+    restored.load_state_dict(torch.load(tmp_path / "buffer.pt", weights_only=True))
+    for each in (buffer, restored):
+        each.extend(variable_episodes(10, [2, 5]))
+        each.set_rng(torch.Generator().manual_seed(5))
+    first, second = buffer.sample(), restored.sample()
+    assert torch.equal(first["index"], second["index"])
+    assert torch.equal(first["desired_goal"], second["desired_goal"])
+    assert restored.num_transitions == buffer.num_transitions == sum(LENGTHS) + 7
+
+
+def test_relabel_gives_each_valid_transition_once():
+    sampler = HERSampler(CountingReward(), her_ratio=1.0)
+    episodes = variable_episodes(0, LENGTHS)
+    out = sampler.relabel(episodes)
+    assert out.batch_size == (sum(LENGTHS),)
+    episode, step = out["achieved_goal"][:, 0].long(), out["achieved_goal"][:, 1].long()
+    assert sorted(zip(episode.tolist(), step.tolist(), strict=True)) == [
+        (e, t) for e, n in enumerate(LENGTHS) for t in range(n)
+    ]
+    goal = out["desired_goal"]
+    assert torch.equal(goal[:, 0].long(), episode)
+    assert bool((goal[:, 1].long() > step).all())
+    assert bool((goal[:, 1].long() <= torch.tensor(LENGTHS)[episode]).all())
+
+
+@pytest.mark.parametrize("prioritization", ["none", "energy"])
+def test_sample_many_is_successive_samples_with_variable_lengths(prioritization):
+    buffer = make_buffer(batch_size=16, prioritization=prioritization)
+    buffer.extend(variable_episodes(0, LENGTHS))
+    buffer.set_rng(torch.Generator().manual_seed(2))
+    batches = buffer.sample_many(4)
+    buffer.set_rng(torch.Generator().manual_seed(2))
+    one_by_one = torch.stack([buffer.sample() for _ in range(4)])
+    assert bool((batches == one_by_one).all())

@@ -16,7 +16,7 @@ from torchrl_hgg.pool import TrajectoryPool
 from torchrl_hgg.proposer import HGGGoalProposer, TargetGoals
 from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
 from torchrl_hgg.testing import make_point_env, point_reward_fn
-from torchrl_hgg.transforms import HGGTransform
+from torchrl_hgg.transforms import HGGTransform, check_goal_proposals
 
 STEPS = 20
 REWARD_FN = point_reward_fn()
@@ -432,7 +432,8 @@ def test_a_reward_function_of_the_wrong_shape_is_named():
         make_point_env(num_envs=2, seed=0),
         HGGTransform(TargetGoals(), lambda achieved, goal: torch.zeros(3)),
     )
-    with pytest.raises(ValueError, match=r"reward_fn returned a reward of shape \(3,\)"):
+    # The contract check at the first reset names it, before any step.
+    with pytest.raises(ValueError, match=r"reward_fn\(achieved_goal, desired_goal\) is not a vectorised"):
         env.rollout(2)
 
 
@@ -448,3 +449,215 @@ def test_a_proposer_of_another_goal_dimension_is_named():
         ValueError, match=r"ThreeDimensional.propose returned goals of shape \(2, 3\)"
     ):
         env.reset()
+
+
+def reward_zero_one(achieved_goal, desired_goal):
+    """The point env's reward in the {0, 1} convention: 1 at the goal, 0 away from it."""
+    return 1.0 - (-REWARD_FN(achieved_goal, desired_goal))
+
+
+@pytest.mark.parametrize("reward_fn", [REWARD_FN, reward_zero_one], ids=["-1/0", "0/1"])
+def test_success_is_the_success_test_under_both_reward_conventions(reward_fn):
+    """Issue #42, finding 1: success comes from the env's success test, never ``reward == 0``."""
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), start_pool(), d_max=2.0)
+    env = TransformedEnv(make_point_env(num_envs=3, seed=3), HGGTransform(proposer, reward_fn))
+    rollout = rollout_with(env, 0.3 * fixed_actions((3,)))
+    reached = (rollout["next", "achieved_goal"] - rollout["desired_goal"]).norm(dim=-1) <= 0.1
+    assert reached.any() and not reached.all()
+    assert torch.equal(rollout["next", "is_success"].bool(), reached)
+    assert torch.equal(
+        rollout["next", "reward"].squeeze(-1),
+        reward_fn(rollout["next", "achieved_goal"], rollout["desired_goal"]),
+    )
+
+
+def test_a_success_fn_of_its_own_recomputes_success():
+    """Issue #42, finding 1: a given ``success_fn`` is what success is recomputed with."""
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), start_pool(), d_max=2.0)
+
+    def success_fn(achieved_goal, desired_goal):
+        return (achieved_goal - desired_goal).norm(dim=-1) <= 0.3
+
+    transform = HGGTransform(proposer, REWARD_FN, success_fn=success_fn)
+    env = TransformedEnv(make_point_env(num_envs=3, seed=3), transform)
+    rollout = rollout_with(env, 0.3 * fixed_actions((3,)))
+    expected = success_fn(rollout["next", "achieved_goal"], rollout["desired_goal"])
+    assert torch.equal(rollout["next", "is_success"].bool(), expected)
+    with pytest.raises(ValueError, match="success_fn must be callable or None .*, got 1"):
+        HGGTransform(TargetGoals(), REWARD_FN, success_fn=1)
+
+
+class CountingStep:
+    def update(self, batch):
+        return TensorDict(loss_actor=torch.tensor(0.0), loss_value=torch.tensor(0.0))
+
+    def update_target(self):
+        pass
+
+    def update_normalizers(self, transitions):
+        pass
+
+
+def training_cycle(env, episodes=2):
+    buffer = TrajectoryReplayBuffer(sampler=HERSampler(REWARD_FN), capacity=10, batch_size=8)
+    return TrainingCycle(
+        env,
+        greedy_actor(),
+        buffer,
+        CountingStep(),
+        episodes=episodes,
+        horizon=STEPS,
+        updates_per_episode=1,
+        warmup_steps=0,
+    )
+
+
+def hgg_proposer():
+    return HGGGoalProposer(greedy_actor(), zero_critic(), TrajectoryPool(), d_max=2.0)
+
+
+def test_a_dropped_append_transform_is_refused():
+    """Issue #42, finding 2: ``env.append_transform(t)`` on a SerialEnv returns a new env and
+    leaves ``env`` plain; training ``env`` would silently run plain HER."""
+    proposer = hgg_proposer()
+    env = SerialEnv(2, make_point_env)
+    env.append_transform(HGGTransform(proposer, REWARD_FN))
+    with pytest.raises(ValueError, match=r"env = env.append_transform\(t\)"):
+        training_cycle(env)
+    with pytest.raises(ValueError, match="was appended over this env but is not part of it"):
+        check_goal_proposals(env)
+    # Kept, the same proposer serves; nothing else the process holds raises.
+    env = env.append_transform(HGGTransform(proposer, REWARD_FN))
+    eval_env = make_point_env(num_envs=2, seed=1)
+    other = TransformedEnv(make_point_env(num_envs=2), HGGTransform(hgg_proposer(), REWARD_FN))
+    other.reset()
+    training_cycle(env).run()
+    check_goal_proposals(eval_env)
+    check_goal_proposals(other)
+    training_cycle(make_point_env(num_envs=2)).run()  # plain HER beside them
+    assert len(proposer.pool) == 2
+
+
+def test_the_readme_and_the_example_keep_what_append_transform_returns():
+    """Issue #42, finding 2: the documented code does not write the pitfall."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for path in ("README.md", "examples/ddpg_hgg.py", "notebooks/quickstart.ipynb"):
+        for line in (root / path).read_text().splitlines():
+            if "append_transform(HGGTransform" in line:
+                assert "env = env.append_transform(" in line, (path, line)
+
+
+def test_clone_is_an_eval_copy_that_leaves_the_original_alone():
+    """Issue #42, finding 3: a clone shares no proposer, pool or episode records."""
+    pool = TrajectoryPool(100, threshold=0.0)
+    proposer = HGGGoalProposer(greedy_actor(), zero_critic(), pool, d_max=2.0)
+    transform = HGGTransform(proposer, REWARD_FN)
+    train_env = TransformedEnv(make_point_env(num_envs=2, seed=0), transform)
+    td = train_env.reset()
+    for _ in range(5):  # half-way through the training episodes
+        td["action"] = torch.full((2, 2), 0.5)
+        td = train_env.step_mdp(train_env.step(td))
+    match, recorded = proposer.last_match, transform._episode_goals.clone()
+    copy = transform.clone()
+    eval_env = TransformedEnv(make_point_env(num_envs=2, seed=1), copy)
+    plain = make_point_env(num_envs=2, seed=1)
+    actions = fixed_actions((2,))
+    rollout, reference = rollout_with(eval_env, actions), rollout_with(plain, actions)
+    # The eval env explores its own goals, as the plain env, with the same specs as training.
+    assert torch.equal(rollout["desired_goal"], reference["desired_goal"])
+    assert torch.equal(rollout["target_goal"], rollout["desired_goal"])
+    assert torch.equal(rollout["next", "reward"], reference["next", "reward"])
+    assert set(eval_env.observation_spec.keys(True)) == set(train_env.observation_spec.keys(True))
+    # Its 20-step episodes ended: none reached the pool, the original's records are intact.
+    assert proposer.last_match is match and len(pool) == 0
+    assert torch.equal(transform._episode_goals, recorded)
+    assert copy.proposer is not proposer and not copy.enabled
+    for _ in range(15):
+        td["action"] = torch.full((2, 2), 0.5)
+        td = train_env.step_mdp(train_env.step(td))
+    assert len(pool) == 2
+    assert torch.allclose(pool.trajectories()["achieved_goals"][:, 1], recorded[:, 0] + 0.05)
+
+
+def test_transforms_after_the_transform_see_its_specs():
+    """Issue #42, finding 3: TorchRL clones the transforms before a later one to build that
+    one's parent env; with copies there, the original still explores toward proposals."""
+    from torchrl.envs import RewardSum
+
+    transform = make_transform()
+    env = TransformedEnv(make_point_env(num_envs=2, seed=0), transform)
+    env.append_transform(RewardSum(in_keys=["reward"]))
+    check_env_specs(env, seed=0)
+    rollout = env.rollout(5, greedy_actor(), break_when_any_done=False)
+    check_follows_exploration_goal(rollout, transform.proposer)
+    assert "episode_reward" in rollout["next"].keys()
+
+
+def test_a_copy_left_in_place_of_its_dropped_original_is_refused():
+    """Issue #42, findings 2 and 3: wrapping an env that has an HGGTransform copies it (TorchRL
+    unwraps nested TransformedEnvs) and drops the original: that env would run plain HER."""
+    from torchrl.envs import StepCounter
+
+    env = TransformedEnv(SerialEnv(2, make_point_env), HGGTransform(hgg_proposer(), REWARD_FN))
+    env = TransformedEnv(env, StepCounter())
+    with pytest.raises(ValueError, match="copy of an HGGTransform whose original is part of no"):
+        env.reset()
+    with pytest.raises(ValueError, match="env.transform\\[0\\] is a copy of an HGGTransform"):
+        check_goal_proposals(env)
+
+
+def test_one_transform_per_sub_env_is_refused():
+    """Issue #42, finding 4: an HGGTransform (and proposer) per sub-env of a SerialEnv matches
+    each env alone (K = 1)."""
+
+    def sub_env():
+        return TransformedEnv(make_point_env(), HGGTransform(hgg_proposer(), REWARD_FN))
+
+    env = SerialEnv(2, sub_env)
+    check_env_specs(env, seed=0)  # TorchRL's own check is satisfied
+    message = r"env.sub_env\[0\].transform\[1\] is an HGGTransform inside a sub-env"
+    with pytest.raises(ValueError, match=message):
+        check_goal_proposals(env)
+    with pytest.raises(ValueError, match=message):
+        training_cycle(SerialEnv(2, sub_env))
+    outer = TransformedEnv(SerialEnv(2, sub_env), HGGTransform(hgg_proposer(), REWARD_FN))
+    with pytest.raises(ValueError, match="inside a sub-env"):
+        outer.reset()
+    # Plain-HER transforms in sub-envs (TargetGoals) match nothing: allowed.
+    check_goal_proposals(
+        SerialEnv(
+            2, lambda: TransformedEnv(make_point_env(), HGGTransform(TargetGoals(), REWARD_FN))
+        )
+    )
+
+
+@pytest.mark.parametrize("kind", ["serial", "vector"])
+def test_envs_waiting_out_a_partial_step_keep_their_target(kind):
+    """Issue #42, finding 5: with a "_step" mask (schedule="episode"), the envs that wait keep
+    their own goal as target_goal, and the env's reward; the stepping env is scored as ever."""
+    base = SerialEnv(3, make_point_env) if kind == "serial" else make_point_env(num_envs=3)
+    env = TransformedEnv(base, make_transform())
+    env.set_seed(0)
+    td = env.reset()
+    targets = td["target_goal"].clone()
+    assert not torch.equal(td["desired_goal"], targets)
+    for index in range(3):  # as TrainingCycle's "episode" schedule: one env at a time
+        stepping = torch.zeros(3, dtype=torch.bool)
+        stepping[index] = True
+        for _ in range(3):
+            td["action"] = torch.full((3, 2), 0.3)
+            td["_step"] = stepping
+            td = env.step(td)
+            td.pop("_step")
+            nxt = td["next"]
+            assert torch.equal(nxt["target_goal"], targets)
+            assert torch.equal(nxt["desired_goal"], td["desired_goal"])
+            achieved = nxt["achieved_goal"][index]
+            assert nxt["reward"][index] == REWARD_FN(achieved, td["desired_goal"][index])
+            assert nxt["target_reward"][index] == REWARD_FN(achieved, targets[index])
+            assert (nxt["reward"][~stepping] == 0).all()
+            assert (nxt["target_reward"][~stepping] == 0).all()
+            td = env.step_mdp(td)
+    env.close()

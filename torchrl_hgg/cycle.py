@@ -23,8 +23,11 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_hgg._validation import Choice, check_positive_int
+from torchrl_hgg.env_contract import check_goal_env
 from torchrl_hgg.envs.make import _innermost, check_terminal_observations, supports_partial_steps
+from torchrl_hgg.episodes import MASK_KEY, pad_episodes
 from torchrl_hgg.replay import TrajectoryReplayBuffer
+from torchrl_hgg.transforms import check_goal_proposals
 
 
 class Schedule(Choice):
@@ -45,6 +48,9 @@ class Schedule(Choice):
 
     CYCLE = "cycle"
     EPISODE = "episode"
+
+
+_ENDS_AT_HORIZON = (("next", "truncated"), ("next", "done"))
 
 
 class NormalizerData(Choice):
@@ -74,6 +80,20 @@ class TrainingCycle:
     there on reset (HGG): the cycle calls no proposer, and the transform
     itself feeds its pool with every episode that ends.
 
+    Episodes that end early (an env that terminates on success): each env
+    runs one episode per cycle and stops at its first done, under both
+    schedules. With ``"episode"`` env ``i`` steps until its done; with
+    ``"cycle"`` the batch is rolled out with TorchRL's
+    ``break_when_all_done=True``, so an env that is done waits out the
+    others (partial steps, never reset inside the rollout) and the rollout
+    ends when all are done or at ``horizon``. Either way no stored row holds
+    two episodes: the episodes are stored padded to ``[K, horizon]`` with a
+    boolean ``("collector", "mask")`` of their valid steps (see
+    :class:`~torchrl_hgg.replay.TrajectoryReplayBuffer`), and an env whose
+    episodes end early needs partial steps under ``"cycle"`` too. Episodes
+    of ``horizon`` steps are rolled out, stored and returned as they always
+    were, without a mask.
+
     Phase timings of the last cycle are in :attr:`timings` (seconds):
     ``rollout`` (including the proposals made on reset), ``store``,
     ``normalizers``, ``sample`` and ``updates`` (minibatch and target updates).
@@ -81,7 +101,11 @@ class TrainingCycle:
     Args:
         env (EnvBase): batched goal-conditioned env; its batch size is the
             number of episodes rolled out together (K with ``"episode"``, the
-            rollout batch with ``"cycle"``).
+            rollout batch with ``"cycle"``). Refused where
+            :func:`~torchrl_hgg.transforms.check_goal_proposals` finds a
+            goal-proposal transform appended over it but not part of it (the
+            return value of ``env.append_transform`` dropped), or inside its
+            sub-envs.
         policy (TensorDictModuleBase): the exploration policy (actor and
             exploration noise), called under ``ExplorationType.RANDOM``. With
             ``"episode"`` it is called on the stepping env's entry alone and
@@ -94,12 +118,13 @@ class TrainingCycle:
 
     Keyword Args:
         episodes (int, optional): K, the episodes per cycle. Defaults to ``50``.
-        horizon (int, optional): steps per episode. Defaults to ``50``.
+        horizon (int, optional): steps per episode, the most where episodes
+            end early. Defaults to ``50``.
         updates_per_episode (int, optional): minibatch updates after each
             episode. Defaults to ``20``.
-        warmup_steps (int, optional): transitions in the buffer before the
-            first update; until then actions are uniformly random. Defaults
-            to ``10_000``.
+        warmup_steps (int, optional): transitions in the buffer (valid steps)
+            before the first update; until then actions are uniformly random.
+            Defaults to ``10_000``.
         schedule (Schedule or str, optional): ``"cycle"`` or ``"episode"``.
             Defaults to ``"cycle"``.
         normalizer_data (NormalizerData or str, optional): ``"sampled"`` or
@@ -168,6 +193,7 @@ class TrainingCycle:
                 f"normalize_next_observation must be a bool, got {normalize_next_observation!r}."
             )
         check_terminal_observations(env)
+        check_goal_proposals(env)
         batch = env.batch_size.numel() if env.batch_size else 1
         if self.schedule is Schedule.EPISODE and not env.batch_size:
             raise ValueError(
@@ -189,6 +215,15 @@ class TrainingCycle:
             raise ValueError(
                 f"the env's batch ({batch} envs) must divide episodes={self.episodes}."
             )
+        # Whatever the specific checks above let through (dtypes, keys, the time limit).
+        check_goal_env(
+            env,
+            horizon=self.horizon,
+            partial_steps=self.schedule is Schedule.EPISODE,
+            needs_success=False,
+            observation_key=observation_key,
+            desired_goal_key=desired_goal_key,
+        )
         self.env = env
         self.policy = policy
         self.buffer = buffer
@@ -205,14 +240,15 @@ class TrainingCycle:
     @property
     def warm(self) -> bool:
         """Whether the buffer holds ``warmup_steps`` transitions (updates and policy actions)."""
-        return len(self.buffer) * self.horizon >= self.warmup_steps
+        return self.buffer.num_transitions >= self.warmup_steps
 
     def run(self) -> TensorDict:
         """Runs one cycle.
 
         Returns:
             a TensorDict with ``"episodes"`` (the K explored episodes, batch
-            ``[K, horizon]``, in env order), ``"loss_actor"`` and
+            ``[K, horizon]``, in env order; with a ``("collector", "mask")``
+            of their valid steps where some ended early), ``"loss_actor"`` and
             ``"loss_value"`` (means over the cycle's updates, ``nan`` without
             updates) and ``"updates"`` (how many ran).
         """
@@ -239,20 +275,37 @@ class TrainingCycle:
         for _ in range(self.episodes // max(self.env.batch_size.numel(), 1)):
             start = time.perf_counter()
             with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+                # An env that is done waits for the others: one episode per env and row.
                 rollout = self.env.rollout(
                     self.horizon,
                     self.policy if self.warm else None,
                     break_when_any_done=False,
-                    set_truncated=True,  # an episode ends at the horizon, whatever the env's limit
+                    break_when_all_done=True,
                 )
-            rollout = rollout.reshape(-1, self.horizon)  # one env has no batch dimension
+            rollout = self._first_episodes(rollout.reshape(-1, rollout.shape[-1]))
             self._timer["rollout"] += time.perf_counter() - start
             self._store(rollout)
             if self.warm:
                 for _ in range(rollout.shape[0]):
                     self._learn()
             batches.append(rollout)
-        return torch.cat(batches)
+        return pad_episodes(batches, self.horizon)
+
+    def _first_episodes(self, rollout: TensorDictBase) -> TensorDictBase:
+        """Each row of a ``break_when_all_done`` rollout up to its first done, padded to horizon."""
+        if rollout.shape[1] == self.horizon:
+            # An episode ends at the horizon, whatever the env's limit (as set_truncated).
+            for key in _ENDS_AT_HORIZON:
+                flags = rollout.get(key, None)
+                if flags is not None:
+                    flags[:, -1] = True
+        ends = rollout.get(("next", "done")).reshape(*rollout.shape, -1).any(-1)
+        # Steps after a row's first done repeat its last one (the env waited).
+        valid = (ends.cumsum(1) - ends.long()) == 0
+        if rollout.shape[1] == self.horizon and bool(valid.all()):
+            return rollout
+        rollout.set(MASK_KEY, valid)
+        return pad_episodes(rollout, self.horizon)
 
     def _run_per_episode(self) -> TensorDictBase:
         start = time.perf_counter()
@@ -268,11 +321,11 @@ class TrainingCycle:
             if self.warm:
                 self._learn()
             episodes.append(episode)
-        episodes = torch.cat(episodes)
-        return episodes
+        return pad_episodes(episodes, self.horizon)
 
     def _explore_one(self, state: TensorDictBase, index: int):
-        """Steps env ``index`` alone for one episode; the others wait at their reset state."""
+        """Steps env ``index`` alone for one episode, up to its done or the horizon; the
+        others wait at their reset state."""
         env = self.env
         stepping = torch.zeros(env.batch_size, dtype=torch.bool)
         stepping[index] = True
@@ -302,10 +355,15 @@ class TrainingCycle:
                 state.pop("_step", None)
                 # Views are enough: every step writes new tensors, and stack copies.
                 steps.append(state[index])
+                ended = bool(state.get(("next", "done"))[index].any())
                 state = env.step_mdp(state)
+                if ended:
+                    break
         episode = torch.stack(steps).unsqueeze(0)
+        if len(steps) < self.horizon:
+            return pad_episodes(episode, self.horizon), state
         # An episode ends at the horizon, whatever the env's time limit (as set_truncated).
-        for key in (("next", "truncated"), ("next", "done")):
+        for key in _ENDS_AT_HORIZON:
             flags = episode.get(key, None)
             if flags is not None:
                 flags[:, -1] = True

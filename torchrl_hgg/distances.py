@@ -10,9 +10,14 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import TYPE_CHECKING
 
 import networkx as nx
 import torch
+from tensordict import NestedKey
+
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
 
 
 def euclidean_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -76,6 +81,46 @@ def estimate_goal_diameter(goals: torch.Tensor, *, distance=euclidean_distance) 
     if not diameter > 0:
         raise ValueError(f"the goal samples span no distance (diameter {diameter}).")
     return diameter
+
+
+def goal_space_diameter(
+    eval_env: EnvBase,
+    resets: int = 5,
+    distance=euclidean_distance,
+    *,
+    achieved_goal_key: NestedKey = "achieved_goal",
+    desired_goal_key: NestedKey = "desired_goal",
+) -> float:
+    """``d_max`` of HGG's ``L*``, from resets of the target distribution.
+
+    :func:`estimate_goal_diameter` of the initial achieved goals and the
+    desired goals of ``resets`` resets of ``eval_env`` (a batch of envs on the
+    target distribution): the largest goal distance, start-to-goal ones
+    included, as the authors' code measures it.
+
+    Args:
+        eval_env (EnvBase): goal-conditioned env on the target distribution,
+            batched or not; its random streams advance by ``resets`` resets.
+        resets (int, optional): how many resets the samples come from.
+            Defaults to ``5``.
+        distance (callable, optional): the goal distance. Defaults to
+            :func:`euclidean_distance`.
+
+    Keyword Args:
+        achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
+        desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
+
+    Examples:
+        >>> from torchrl_hgg.testing import make_point_env
+        >>> round(goal_space_diameter(make_point_env(num_envs=4, seed=0)), 2)
+        1.09
+    """
+    goals = []
+    for _ in range(resets):
+        td = eval_env.reset()
+        goals += [td[achieved_goal_key], td[desired_goal_key]]
+    samples = torch.cat(goals).reshape(-1, goals[0].shape[-1])
+    return estimate_goal_diameter(samples, distance=distance)
 
 
 class PolylineDistance:

@@ -40,6 +40,9 @@ class TrajectoryEnergy:
     ``c = clip_energy``: only energy gains count (a falling object, which trades
     height for speed, gains nothing), each capped so that a simulator glitch
     cannot dominate.
+    Episodes padded to ``T`` (ended early) pass ``mask``, their valid steps:
+    the gains of padded steps are 0, so a trajectory's energy is that of its
+    own steps.
     For orientation goals ``omega_t`` is the finite-difference rate of the Euler
     angles of the quaternion ``(w, x, y, z)``; each angle difference is wrapped to
     ``[-pi, pi)`` so that crossing the ``+-pi`` seam does not read as a full spin.
@@ -64,6 +67,10 @@ class TrajectoryEnergy:
         >>> ag[0, 2:, 2] = 0.1  # the object is lifted by 10 cm at step 2
         >>> energy(ag[:, :-1], ag[:, 1:])  # E = [0, 4.106, 0.981]: gain 4.106 capped
         tensor([0.5000])
+        >>> still = torch.tensor([[[1.0, 0.0, 0.0]] * 3 + [[0.0, 0.0, 0.0]] * 2])  # 2 steps, padded
+        >>> valid = torch.tensor([[True, True, False, False]])
+        >>> energy(still[:, :-1], still[:, 1:]), energy(still[:, :-1], still[:, 1:], mask=valid)
+        (tensor([0.5000]), tensor([0.]))
     """
 
     def __init__(
@@ -95,9 +102,16 @@ class TrajectoryEnergy:
         self.mass = check_positive("mass", mass)
 
     def __call__(
-        self, achieved_goal: torch.Tensor, next_achieved_goal: torch.Tensor
+        self,
+        achieved_goal: torch.Tensor,
+        next_achieved_goal: torch.Tensor,
+        *,
+        mask: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Energies of trajectories ``[..., T, D]`` (``ag_t`` and ``ag_{t+1}``) -> ``[...]``."""
+        """Energies of trajectories ``[..., T, D]`` (``ag_t`` and ``ag_{t+1}``) -> ``[...]``.
+
+        ``mask`` (``[..., T]``, boolean): the valid steps; the others gain nothing.
+        """
         if achieved_goal.shape != next_achieved_goal.shape or achieved_goal.ndim < 2:
             raise ValueError(
                 "achieved_goal and next_achieved_goal must have the same shape [..., T, D], "
@@ -125,6 +139,13 @@ class TrajectoryEnergy:
                 energy = energy + self.gravity * self.mass * (height - start)
         gains = energy.diff(dim=-1, prepend=torch.zeros_like(energy[..., :1]))
         gains = gains.clamp(0.0, self.clip_energy)
+        if mask is not None:
+            if mask.shape != gains.shape:
+                raise ValueError(
+                    f"mask must have the trajectories' shape [..., T] = {tuple(gains.shape)}, "
+                    f"got {tuple(mask.shape)}."
+                )
+            gains = gains.masked_fill(~mask.to(gains.device, torch.bool), 0.0)
         return gains.sum(-1).to(achieved_goal.dtype)
 
     def __repr__(self) -> str:

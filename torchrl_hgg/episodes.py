@@ -1,9 +1,152 @@
-"""Whole episodes out of collector batches: what the trajectory buffer and the HGG pool store."""
+"""Whole episodes out of collector batches: what the trajectory buffer and the HGG pool store.
+
+Episodes that end early (an env that terminates on success) are stored padded
+to a common length ``T`` with a boolean ``("collector", "mask")`` of their
+valid steps: the layout of TorchRL's ``trajs_per_batch`` collectors.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
-from tensordict import NestedKey, TensorDictBase, unravel_key
+from tensordict import NestedKey, TensorDictBase, pad, unravel_key
+
+MASK_KEY = ("collector", "mask")
+
+
+def episode_lengths(episodes: TensorDictBase, *, mask_key: NestedKey = MASK_KEY) -> torch.Tensor:
+    """The number of valid steps of each of ``[E, T]`` episodes, ``[E]``.
+
+    ``T`` for every episode without ``mask_key``; with it, the count of its
+    valid steps, which must come first (a prefix of each row, as collectors
+    pad).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> mask = torch.tensor([[True, True, False], [True, True, True]])
+        >>> episode_lengths(TensorDict({"collector": {"mask": mask}}, [2, 3]))
+        tensor([2, 3])
+    """
+    if episodes.batch_dims != 2:
+        raise ValueError(
+            f"expected episodes of batch size [E, T], got {tuple(episodes.batch_size)}."
+        )
+    mask = episodes.get(unravel_key(mask_key), None)
+    if mask is None:
+        return torch.full(
+            episodes.shape[:1], episodes.shape[1], dtype=torch.long, device=episodes.device
+        )
+    return _mask_lengths(mask, mask_key)
+
+
+def _without(data: TensorDictBase, key: NestedKey) -> TensorDictBase:
+    """``data`` without ``key``, and without the sub-tensordict it leaves empty."""
+    out = data.exclude(key)
+    parent = key[:-1] if isinstance(key, tuple) else ()
+    if parent and key in data.keys(True) and out.get(parent).is_empty():
+        out = out.exclude(parent)
+    return out
+
+
+def _mask_lengths(
+    mask: torch.Tensor, mask_key: NestedKey, *, rows: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Valid steps per row of a ``[E, T]`` prefix mask; raises on any other mask.
+
+    ``rows``: the storage rows ``mask`` was read from, named in the error.
+    """
+    if mask.dtype != torch.bool or mask.ndim != 2:
+        raise ValueError(
+            f"{mask_key} must be a boolean [E, T] mask of valid steps, got dtype {mask.dtype} "
+            f"and shape {tuple(mask.shape)}."
+        )
+    lengths = mask.sum(-1)
+    prefix = torch.arange(mask.shape[1], device=mask.device) < lengths[:, None]
+    bad = (mask != prefix).any(-1) | (lengths == 0)
+    if bad.any():
+        row = int(bad.nonzero()[0, 0])
+        where = f"episode {row}" if rows is None else f"stored row {int(rows[row])}"
+        raise ValueError(
+            f"the {mask_key} of {where} is {mask[row].int().tolist()}: each episode needs "
+            "at least one valid step and its valid steps first, then only padding (the layout "
+            "of TorchRL's trajs_per_batch collectors)."
+        )
+    return lengths
+
+
+def pad_episodes(
+    episodes: TensorDictBase | Sequence[TensorDictBase],
+    length: int | None = None,
+    *,
+    mask_key: NestedKey = MASK_KEY,
+) -> TensorDictBase:
+    """Episodes of any lengths as one ``[E, length]`` tensordict, zero-padded, with their mask.
+
+    Each part is one episode ``[L]`` or episodes ``[E_i, L]`` (with their own
+    ``mask_key`` if they are padded already); the parts are concatenated in
+    order. Steps past an episode's end are zeros, its valid steps are marked
+    in ``mask_key``. Where every episode has all ``length`` steps the result
+    carries no mask: fixed-length episodes keep the layout they have always
+    been stored in.
+
+    Args:
+        episodes (TensorDictBase or sequence of TensorDictBase): the episodes.
+        length (int, optional): the padded length ``T``. Defaults to ``None``:
+            the longest episode's.
+
+    Keyword Args:
+        mask_key (NestedKey, optional): the valid-step mask, read and written.
+            Defaults to ``("collector", "mask")``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> short = TensorDict({"x": torch.ones(2, 1)}, [2])
+        >>> long = TensorDict({"x": torch.ones(3, 1)}, [3])
+        >>> padded = pad_episodes([short, long], 4)
+        >>> padded["x"].squeeze(-1)
+        tensor([[1., 1., 0., 0.],
+                [1., 1., 1., 0.]])
+        >>> padded["collector", "mask"].sum(-1)
+        tensor([2, 3])
+        >>> "collector" in pad_episodes([long, long]).keys()  # all full: no mask
+        False
+    """
+    mask_key = unravel_key(mask_key)
+    parts = [episodes] if isinstance(episodes, TensorDictBase) else list(episodes)
+    if not parts:
+        raise ValueError("pad_episodes needs at least one episode.")
+    for part in parts:
+        if not isinstance(part, TensorDictBase) or part.batch_dims not in (1, 2):
+            raise ValueError(
+                "expected episodes as tensordicts of batch size [T] or [E, T], got "
+                f"{getattr(part, 'batch_size', type(part).__name__)}."
+            )
+    parts = [part.unsqueeze(0) if part.batch_dims == 1 else part for part in parts]
+    lengths = [episode_lengths(part, mask_key=mask_key) for part in parts]
+    longest = max(int(steps.max()) for steps in lengths)
+    if length is None:
+        length = longest
+    if longest > length:
+        raise ValueError(
+            f"an episode of {longest} steps does not fit length={length}: pad to at least "
+            f"{longest} steps, the longest episode (the env's time limit)."
+        )
+    if all(bool((steps == length).all()) for steps in lengths):
+        return torch.cat([_without(part, mask_key)[:, :length] for part in parts])
+    padded = []
+    for part, steps in zip(parts, lengths, strict=True):
+        valid = torch.arange(length, device=steps.device) < steps[:, None]
+        part = _without(part, mask_key)
+        if part.shape[1] > length:
+            part = part[:, :length]
+        elif part.shape[1] < length:
+            part = pad(part, [0, 0, 0, length - part.shape[1]])
+        # Whatever stood past an episode's end (a collector's zeros, a rollout's repeats).
+        part = part.masked_fill(~valid, 0)
+        part.set(mask_key, valid)
+        padded.append(part)
+    return torch.cat(padded)
 
 
 class EpisodeAssembler:
@@ -23,20 +166,28 @@ class EpisodeAssembler:
       episodes cannot be told apart: such a batch with an episode end before
       its last frame raises.
 
+    - ``[E, T]`` (or ``[T]``) episodes padded with a ``mask_key`` of their
+      valid steps (a ``trajs_per_batch`` collector's batches, the training
+      cycle's episodes that ended early): returned as they are.
+
     Unfinished episodes wait (per trajectory id, else per env row) until the
     batch that finishes them. Data without ``done_key``, or without any done
     and without trajectory ids (``env.rollout(T)`` shorter than the env's time
-    limit), is taken as whole episodes of its last dimension. The assembled episodes are stacked as
-    ``[E, T]``; they must all have the same length ``T`` (the tasks of this
-    package never end early), and an episode of another length raises.
-    Unfinished fragments are not part of any state dict: a checkpoint taken
-    between two batches of a straddling episode loses that episode.
+    limit), is taken as whole episodes of its last dimension. The assembled
+    episodes are stacked as ``[E, T]``; episodes of different lengths (an env
+    that terminates early) are padded to the longest with a ``mask_key`` of
+    their valid steps (:func:`pad_episodes`), episodes of one length come
+    without a mask. Unfinished fragments are not part of any state dict: a
+    checkpoint taken between two batches of a straddling episode loses that
+    episode.
 
     Keyword Args:
         done_key (NestedKey, optional): the end-of-episode flag. Defaults to
             ``("next", "done")``.
         trajectory_key (NestedKey, optional): the collector's episode ids.
             Defaults to ``("collector", "traj_ids")``.
+        mask_key (NestedKey, optional): the valid steps of padded episodes.
+            Defaults to ``("collector", "mask")``.
 
     Examples:
         >>> from torchrl_hgg.testing import make_point_env
@@ -47,6 +198,10 @@ class EpisodeAssembler:
         torch.Size([2, 20])
         >>> assembler(frames[:, 25:]) is None  # the second ones are not over yet
         True
+        >>> frames["next", "done"][0, 4] = True  # env 0's episode ends after 5 steps
+        >>> episodes = EpisodeAssembler()(frames[:, :25])
+        >>> episodes.batch_size, episodes["collector", "mask"].sum(-1)
+        (torch.Size([3, 20]), tensor([ 5, 15, 20]))
     """
 
     def __init__(
@@ -54,9 +209,11 @@ class EpisodeAssembler:
         *,
         done_key: NestedKey = ("next", "done"),
         trajectory_key: NestedKey = ("collector", "traj_ids"),
+        mask_key: NestedKey = MASK_KEY,
     ):
         self.done_key = unravel_key(done_key)
         self.trajectory_key = unravel_key(trajectory_key)
+        self.mask_key = unravel_key(mask_key)
         self._pending: dict = {}
 
     def __call__(self, data: TensorDictBase) -> TensorDictBase | None:
@@ -68,6 +225,8 @@ class EpisodeAssembler:
                 f"expected transitions of batch size [T], [B, T] or [N], got "
                 f"{tuple(data.batch_size)}."
             )
+        if data.get(self.mask_key, None) is not None:
+            return data if data.batch_dims == 2 else data.unsqueeze(0)
         done = data.get(self.done_key, None)
         if done is None:
             return data if data.batch_dims == 2 else data.unsqueeze(0)
@@ -96,12 +255,8 @@ class EpisodeAssembler:
             episodes += self._cut(key, frames, frames_done)
         if not episodes:
             return None
-        lengths = sorted({episode.shape[0] for episode in episodes})
-        if len(lengths) > 1:
-            raise ValueError(
-                f"episodes of different lengths {lengths}: the trajectory storage needs one "
-                "episode length (pad or drop the short episodes first)."
-            )
+        if len({episode.shape[0] for episode in episodes}) > 1:
+            return pad_episodes(episodes, mask_key=self.mask_key)
         return torch.stack(episodes)
 
     def _group_by_trajectory(self, data, done, ids):

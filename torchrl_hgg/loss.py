@@ -19,10 +19,12 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.objectives import DDPGLoss, ValueEstimators
 from torchrl.objectives.utils import distance_loss
+from torchrl.objectives.value import TD0Estimator
 from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_hgg._validation import check_unit
 from torchrl_hgg.networks import GoalConditionedActor, GoalConditionedCritic, actor_action
+from torchrl_hgg.rewards import RewardRange
 
 
 def trainable_parameters(params: TensorDictBase) -> list[nn.Parameter]:
@@ -98,8 +100,11 @@ class HERDDPGLoss(DDPGLoss):
       action bounds;
     - the TD(0) target ``r + gamma * Q'(o', g, pi'(o', g))`` uses a target actor
       *and* a target critic (DDPGLoss keeps only a target critic by default) and
-      is clipped to ``[-1/(1-gamma), 0]``, the range of returns of the
-      ``{-1, 0}`` reward;
+      is clipped to the range of discounted returns of the env's reward,
+      ``[-1/(1-gamma), 0]`` for the paper's ``{-1, 0}`` reward and
+      ``[0, 1/(1-gamma)]`` for a ``{0, 1}`` one (see
+      :class:`~torchrl_hgg.rewards.RewardRange`), with the gamma of the value
+      estimator at the time of the call;
     - the target networks read the *current* normaliser statistics: DDPGLoss
       would clone the normaliser buffers into frozen target copies that
       :class:`~torchrl.objectives.SoftUpdate` never touches (it only averages
@@ -120,8 +125,12 @@ class HERDDPGLoss(DDPGLoss):
     Keyword Args:
         gamma (float, optional): discount. Defaults to ``0.98``.
         action_l2 (float, optional): weight of the action penalty. Defaults to ``1.0``.
-        clip_return (bool, optional): clip the target to ``[-1/(1-gamma), 0]``.
-            Defaults to ``True``.
+        clip_return (bool, optional): clip the target to the return bounds of
+            ``reward_range``. Defaults to ``True``.
+        reward_range (RewardRange or (low, high), optional): the lowest and
+            highest reward of a step. Defaults to ``(-1.0, 0.0)``, the paper's
+            sparse reward; ``(0.0, 1.0)`` for gymnasium-robotics' mazes (see
+            :func:`~torchrl_hgg.rewards.reward_range_of`).
         loss_function (str, optional): critic regression loss. Defaults to ``"l2"``.
 
     Examples:
@@ -153,6 +162,7 @@ class HERDDPGLoss(DDPGLoss):
         gamma: float = 0.98,
         action_l2: float = 1.0,
         clip_return: bool = True,
+        reward_range: RewardRange | tuple[float, float] = (-1.0, 0.0),
         loss_function: str = "l2",
     ):
         gamma = check_unit("gamma", gamma, closed_right=False)
@@ -171,10 +181,11 @@ class HERDDPGLoss(DDPGLoss):
             loss_function=loss_function,
         )
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
+        self._constructed_estimator = self.value_estimator
         self.gamma = gamma
         self.action_l2 = float(action_l2)
         self.clip_return = bool(clip_return)
-        self.return_bounds = (-1.0 / (1.0 - gamma), 0.0)
+        self.reward_range = RewardRange.parse(reward_range)
         self.action_key = action_key
         # The actor's own tensors, registered here too so that the loss's
         # state_dict keeps the "action_loc" and "action_scale" entries that
@@ -196,6 +207,31 @@ class HERDDPGLoss(DDPGLoss):
     def _action_penalty(self, action: torch.Tensor) -> torch.Tensor:
         pre_scale = (action - self.action_loc) / self.action_scale
         return pre_scale.square().mean()
+
+    @property
+    def return_bounds(self) -> tuple[float, float]:
+        """The clip of the TD target: ``reward_range``'s returns under the value estimator's gamma."""
+        # While the constructor's estimator is in use its gamma is the constructor's,
+        # whose exact float gives the bounds bit for bit as before they followed the
+        # estimator; one made since (make_value_estimator(gamma=...)) holds its gamma
+        # as a tensor on the loss's device, read here.
+        if self.value_estimator is self._constructed_estimator:
+            return self.reward_range.return_bounds(self.gamma)
+        return self.reward_range.return_bounds(float(self.value_estimator.gamma))
+
+    def _check_direct_settings(self, method: str) -> None:
+        """The direct paths compute TD(0) targets and mean losses: refuse other loss settings."""
+        if not isinstance(self.value_estimator, TD0Estimator):
+            raise ValueError(
+                f"{method} computes TD(0) targets, but this loss's value estimator is "
+                f"{type(self.value_estimator).__name__}: use forward() "
+                "(implementation='loss_module'), which honours it."
+            )
+        if self.reduction != "mean":
+            raise ValueError(
+                f"{method} averages the losses over the batch, but this loss's reduction is "
+                f"{self.reduction!r}: use forward() (implementation='loss_module')."
+            )
 
     def _clip_target(self, target_value: torch.Tensor) -> torch.Tensor:
         return target_value.clamp(*self.return_bounds) if self.clip_return else target_value
@@ -310,6 +346,7 @@ class HERDDPGLoss(DDPGLoss):
             the detached ``loss_actor``, ``loss_value``, ``pred_value`` (mean
             prediction), ``target_value`` (per transition) and ``action_penalty``.
         """
+        self._check_direct_settings("losses_and_grads")
         calls = self._direct_calls()
         nets = calls.networks
         with torch.no_grad():
@@ -366,6 +403,7 @@ class HERDDPGLoss(DDPGLoss):
         Raises:
             ValueError: on the first call, for networks of another structure.
         """
+        self._check_direct_settings("manual_losses_and_grads")
         calls = self._direct_calls()
         manual = self._manual_calls()
         get = tensordict.get
@@ -416,11 +454,12 @@ class HERDDPGLoss(DDPGLoss):
             # d loss_value / d pred_value as mse_loss's backward: 2 (x - y) times d mean;
             # d loss_actor / d policy_value: -1 / B. The critic's gradient comes from
             # the value rows alone, the policy rows go on to the action.
-            size = torch.ones((), dtype=error.dtype) / error.numel()
+            # Created on the batch's device: a CPU tensor here fails under device=cuda.
+            size = torch.ones((), dtype=error.dtype, device=error.device) / error.numel()
             grad_values = torch.cat(
                 [
                     (2 * error * size).unsqueeze(-1),
-                    (-(torch.ones(()) / batch_size)).expand_as(policy_value),
+                    (-(torch.ones((), device=error.device) / batch_size)).expand_as(policy_value),
                 ]
             )
             critic_grads, grad_critic_inputs = manual.critic.backward(
@@ -428,7 +467,9 @@ class HERDDPGLoss(DDPGLoss):
             )
             grad_policy_inputs = grad_critic_inputs[batch_size:]
             grad_pre_scale = grad_policy_inputs[:, inputs.shape[-1] :] / scale
-            penalty_size = (torch.ones(()) * self.action_l2) / policy_pre_scale.numel()
+            penalty_size = (
+                torch.ones((), device=error.device) * self.action_l2
+            ) / policy_pre_scale.numel()
             grad_penalty = penalty_size * (2 * policy_pre_scale) / scale
             grad_tanh = (grad_pre_scale + grad_penalty) * scale
             grad_pre_tanh = torch.ops.aten.tanh_backward(grad_tanh, tanh)

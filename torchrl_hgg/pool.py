@@ -6,7 +6,7 @@ import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, unravel_key
 
 from torchrl_hgg.distances import euclidean_distance
-from torchrl_hgg.episodes import EpisodeAssembler
+from torchrl_hgg.episodes import EpisodeAssembler, episode_lengths
 
 
 class TrajectoryPool:
@@ -21,10 +21,19 @@ class TrajectoryPool:
 
     Storage is one preallocated :class:`~tensordict.TensorDict` of batch size
     ``[pool_size]``, created on the first accepted trajectory, with
-    ``"achieved_goals"`` (``[pool_size, T + 1, goal_dim]``) and
-    ``"initial_observation"`` (``[pool_size, obs_dim]``); the initial achieved
-    goal is ``achieved_goals[:, 0]``. Every trajectory must have the same
-    ``T``.
+    ``"achieved_goals"`` (``[pool_size, T + 1, goal_dim]``),
+    ``"initial_observation"`` (``[pool_size, obs_dim]``) and ``"length"``
+    (``[pool_size]``, each trajectory's own number of steps); the initial
+    achieved goal is ``achieved_goals[:, 0]``.
+
+    Trajectories may have any length (episodes that end early): ``T`` is the
+    longest one's, and a shorter trajectory is padded by repeating its last
+    achieved goal ``m(s_length)`` (the stored ones are, when a longer one
+    enters). HGG's ``min_t`` over a trajectory is unchanged by repeating one
+    of its points, so the candidate goal of a pair is always one the
+    trajectory really achieved, and :class:`HGGGoalProposer` reports it at a
+    step ``<= length``. The movement filter compares ``m(s_0)`` with each
+    trajectory's own last achieved goal.
 
     Why not a TorchRL storage: the pool is never sampled, it is read whole
     (oldest first) by every matching, filtered on insertion and padded
@@ -63,6 +72,11 @@ class TrajectoryPool:
         (2, tensor([2., 3.]))
         >>> pool.padded_indices(5)
         tensor([0, 1, 0, 1, 0])
+        >>> _ = pool.extend(torch.rand(1, 6, 2) + 5, initial_observation=torch.zeros(1, 5),
+        ...                 lengths=torch.tensor([2]))  # 2 steps of 5: repeats m(s_2)
+        >>> goals = pool.trajectories()["achieved_goals"]
+        >>> bool((goals[-1, 3:] == goals[-1, 2]).all()), pool.trajectories()["length"].tolist()
+        (True, [2, 2])
     """
 
     def __init__(
@@ -91,6 +105,7 @@ class TrajectoryPool:
         self._count = 0
         self.offered = 0  # trajectories ever offered, accepted or not
         self._assembler = EpisodeAssembler()
+        self.mask_key = self._assembler.mask_key
 
     def __len__(self) -> int:
         return min(self._count, self.pool_size)
@@ -108,6 +123,8 @@ class TrajectoryPool:
                 :class:`~torchrl_hgg.episodes.EpisodeAssembler`): ``achieved_goal_key`` and
                 ``("next", achieved_goal_key)`` give ``m(s_0..s_T)`` and
                 ``observation_key`` at step 0 the initial observation.
+                Episodes padded with a ``("collector", "mask")`` of their
+                valid steps end at their last valid step.
 
         Returns:
             a boolean tensor ``[B]``: which trajectories entered the pool.
@@ -125,20 +142,37 @@ class TrajectoryPool:
         if rollout is None:
             return torch.zeros(0, dtype=torch.bool)
         achieved = rollout.get(self.achieved_goal_key)
-        final = rollout.get(unravel_key(("next", self.achieved_goal_key)))[:, -1:]
-        return self.extend(
-            torch.cat([achieved, final], dim=1),
-            initial_observation=rollout.get(self.observation_key)[:, 0],
-        )
+        next_achieved = rollout.get(unravel_key(("next", self.achieved_goal_key)))
+        initial_observation = rollout.get(self.observation_key)[:, 0]
+        if rollout.get(self.mask_key, None) is None:
+            return self.extend(
+                torch.cat([achieved, next_achieved[:, -1:]], dim=1),
+                initial_observation=initial_observation,
+            )
+        lengths = episode_lengths(rollout, mask_key=self.mask_key).to(achieved.device)
+        rows = torch.arange(rollout.shape[0], device=achieved.device)
+        goals = torch.cat([achieved, next_achieved[:, -1:]], dim=1)
+        goals[rows, lengths] = next_achieved[rows, lengths - 1]
+        return self.extend(goals, initial_observation=initial_observation, lengths=lengths)
 
     def extend(
-        self, achieved_goals: torch.Tensor, *, initial_observation: torch.Tensor
+        self,
+        achieved_goals: torch.Tensor,
+        *,
+        initial_observation: torch.Tensor,
+        lengths: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Offer trajectories given as tensors.
 
         Args:
             achieved_goals (torch.Tensor): ``[B, T + 1, goal_dim]``, ``m(s_0..s_T)``.
+
+        Keyword Args:
             initial_observation (torch.Tensor): ``[B, obs_dim]``, the observation of ``s_0``.
+            lengths (torch.Tensor, optional): ``[B]``, each trajectory's number
+                of steps (``1 .. T``); the goals after ``m(s_length)`` are
+                ignored (replaced by repeats of it). Defaults to ``None``:
+                ``T`` for all.
 
         Returns:
             a boolean tensor ``[B]``: which trajectories entered the pool.
@@ -153,11 +187,25 @@ class TrajectoryPool:
                 f"initial_observation must have shape [B={achieved_goals.shape[0]}, obs_dim], "
                 f"got {tuple(initial_observation.shape)}."
             )
+        steps = achieved_goals.shape[1] - 1
+        if lengths is not None:
+            lengths = self._check_lengths(lengths, achieved_goals)
+            if bool((lengths == steps).all()):
+                lengths = None
+        if lengths is not None:
+            # m(s_length) repeated to the end: min_t and the last goal are each trajectory's own.
+            index = torch.minimum(
+                torch.arange(steps + 1, device=lengths.device), lengths[:, None]
+            ).to(achieved_goals.device)
+            achieved_goals = achieved_goals.gather(1, index[..., None].expand(achieved_goals.shape))
         moved = self.distance(achieved_goals[:, 0], achieved_goals[:, -1]) > self.threshold
         self.offered += achieved_goals.shape[0]
+        if lengths is None:
+            lengths = torch.full(moved.shape, steps, dtype=torch.long, device=moved.device)
         new = TensorDict(
             achieved_goals=achieved_goals[moved],
             initial_observation=initial_observation[moved],
+            length=lengths.to(moved.device)[moved],
             batch_size=[int(moved.sum())],
         )
         if self._storage is None and new.numel():
@@ -166,6 +214,7 @@ class TrajectoryPool:
             )
         if new.numel():
             self._check_shapes(new)
+            new = self._same_length(new)
             # Only the last pool_size of a too-large batch would survive anyway.
             new = new[-self.pool_size :]
             slots = (self._cursor + torch.arange(new.shape[0])) % self.pool_size
@@ -174,14 +223,40 @@ class TrajectoryPool:
             self._count += int(moved.sum())
         return moved
 
+    @staticmethod
+    def _check_lengths(lengths, achieved_goals: torch.Tensor) -> torch.Tensor:
+        lengths = torch.as_tensor(lengths)
+        steps = achieved_goals.shape[1] - 1
+        if lengths.shape != achieved_goals.shape[:1] or lengths.is_floating_point():
+            raise ValueError(
+                f"lengths must be an integer tensor of shape [B={achieved_goals.shape[0]}], got "
+                f"{lengths.dtype} of shape {tuple(lengths.shape)}."
+            )
+        if lengths.numel() and not (1 <= int(lengths.min()) and int(lengths.max()) <= steps):
+            raise ValueError(
+                f"lengths must lie in 1 .. {steps} (achieved_goals holds {steps + 1} goals "
+                f"m(s_0..s_T)), got {lengths.tolist()}."
+            )
+        return lengths.long()
+
     def _check_shapes(self, new: TensorDictBase) -> None:
-        for key in ("achieved_goals", "initial_observation"):
-            expected, got = self._storage[key].shape[1:], new[key].shape[1:]
+        for key, what in (("achieved_goals", "goal"), ("initial_observation", "observation")):
+            expected, got = self._storage[key].shape[-1], new[key].shape[-1]
             if expected != got:
                 raise ValueError(
-                    f"{key} of shape {tuple(got)} per trajectory does not fit the pool, which "
-                    f"stores {tuple(expected)} (all trajectories must have the same length)."
+                    f"{key} of {what} dimension {got} does not fit the pool, which stores "
+                    f"{what}s of dimension {expected}: every trajectory must come from the same "
+                    "env."
                 )
+
+    def _same_length(self, new: TensorDictBase) -> TensorDictBase:
+        """``new`` and the storage at the longer one's ``T + 1`` goals, repeating the last ones."""
+        stored, got = self._storage["achieved_goals"], new["achieved_goals"]
+        if got.shape[1] > stored.shape[1]:
+            self._storage.set("achieved_goals", _repeat_last(stored, got.shape[1]))
+        elif got.shape[1] < stored.shape[1]:
+            new.set("achieved_goals", _repeat_last(got, stored.shape[1]))
+        return new
 
     def _order(self) -> torch.Tensor:
         n = len(self)
@@ -234,8 +309,17 @@ class TrajectoryPool:
                     f"pool_size={self.pool_size}."
                 )
             storage = TensorDict(storage, batch_size=[self.pool_size]).clone()
+            if "length" not in storage.keys():  # saved before trajectories had their own length
+                steps = storage["achieved_goals"].shape[1] - 1
+                storage.set("length", torch.full((self.pool_size,), steps, dtype=torch.long))
         self._storage = storage
         self._cursor = int(state_dict["cursor"])
         self._count = int(state_dict["count"])
         # States saved before the counter existed come from a pool that was fed.
         self.offered = int(state_dict.get("offered", self._count))
+
+
+def _repeat_last(goals: torch.Tensor, width: int) -> torch.Tensor:
+    """``[n, w, d]`` goals widened to ``[n, width, d]`` by repeating each row's last goal."""
+    extra = goals[:, -1:].expand(goals.shape[0], width - goals.shape[1], goals.shape[2])
+    return torch.cat([goals, extra], 1)

@@ -15,6 +15,7 @@ from torchrl_hgg._validation import check_positive_int
 from torchrl_hgg.distances import euclidean_distance
 from torchrl_hgg.matching import bipartite_matching
 from torchrl_hgg.pool import TrajectoryPool
+from torchrl_hgg.rewards import RewardRange
 
 
 class GoalProposer(Protocol):
@@ -63,8 +64,10 @@ class HGGGoalProposer:
         cost(i, j) = c * d0(m(s0^i), m(s0^j))
                      + min_t [ d(g*^i, m(s_t^j)) - V(s0^j, m(s_t^j)) / L* ]
 
-    with ``V(s, g) = Q(s, pi(s, g), g)`` clipped to ``[-1 / (1 - gamma), 0]``
-    and ``L* = L / ((1 - gamma) * d_max)``. The minimising ``t`` gives the
+    with ``V(s, g) = Q(s, pi(s, g), g)`` clipped to the range of discounted
+    returns of the env's reward (``[-1 / (1 - gamma), 0]`` for the paper's
+    ``{-1, 0}`` reward, ``[0, 1 / (1 - gamma)]`` for a ``{0, 1}`` one: either
+    way a higher value lowers the cost) and ``L* = L / ((1 - gamma) * d_max)``. The minimising ``t`` gives the
     candidate goal ``m(s_t^j)`` of the pair; a minimum-cost bipartite matching
     (:func:`~torchrl_hgg.matching.bipartite_matching`) gives each target a
     distinct trajectory, and the target explores toward the candidate goal of
@@ -85,7 +88,9 @@ class HGGGoalProposer:
     one and after an empty-pool call): a TensorDict of batch size ``[K]`` with
     ``"cost"`` (``[K, n]``, one column per stored trajectory, oldest first),
     ``"trajectory"`` (index of the matched trajectory in
-    ``pool.trajectories()``), ``"step"`` (the minimising ``t``), ``"goal"``
+    ``pool.trajectories()``), ``"step"`` (the minimising ``t``, a step of
+    the trajectory's own: at most its ``"length"``, where a shorter
+    trajectory's padding repeats that goal), ``"goal"``
     (the candidate ``m(s_t^j)``) and ``"exploration_goal"`` (with noise).
 
     Args:
@@ -99,6 +104,10 @@ class HGGGoalProposer:
         d_max (float): diameter of the goal space, e.g. from
             :func:`~torchrl_hgg.distances.estimate_goal_diameter`.
         gamma (float, optional): discount of the critic. Defaults to ``0.98``.
+        reward_range (RewardRange or (low, high), optional): the lowest and
+            highest reward of a step, whose returns clip the values. Defaults
+            to ``(-1.0, 0.0)``, the paper's sparse reward (see
+            :func:`~torchrl_hgg.rewards.reward_range_of`).
         c (float, optional): weight of the initial-state distance. Defaults to ``3.0``.
         L (float, optional): Lipschitz constant of the value (paper's ``L``).
             Defaults to ``5.0``.
@@ -158,6 +167,7 @@ class HGGGoalProposer:
         *,
         d_max: float,
         gamma: float = 0.98,
+        reward_range: RewardRange | tuple[float, float] = (-1.0, 0.0),
         c: float = 3.0,
         L: float = 5.0,
         goal_noise_std: float = 0.0,
@@ -201,6 +211,7 @@ class HGGGoalProposer:
         self.critic = critic
         self.pool = pool
         self.gamma = float(gamma)
+        self.reward_range = RewardRange.parse(reward_range)
         self.c = float(c)
         self.L = float(L)
         self.d_max = float(d_max)
@@ -232,7 +243,7 @@ class HGGGoalProposer:
             initial_observation (torch.Tensor): ``[n, obs_dim]``.
 
         Returns:
-            values of shape ``[n, T + 1]`` in ``[-1 / (1 - gamma), 0]``, on the
+            values of shape ``[n, T + 1]`` within ``reward_range``'s return bounds, on the
             device of ``achieved_goals``.
         """
         n, steps = achieved_goals.shape[:2]
@@ -244,7 +255,7 @@ class HGGGoalProposer:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             values = self.critic(self.actor(inputs)).get(self.value_key)
         values = values.reshape(n, steps).to(achieved_goals.device)
-        return values.clamp(-1.0 / (1.0 - self.gamma), 0.0)
+        return values.clamp(*self.reward_range.return_bounds(self.gamma))
 
     def cost_matrix(
         self,
@@ -322,6 +333,8 @@ class HGGGoalProposer:
         )
         trajectory = bipartite_matching(cost, capacity=copies).to(device)
         step = step.gather(1, trajectory[:, None]).squeeze(1)
+        # A minimum on a shorter trajectory's padding is its last goal: name that step.
+        step = torch.minimum(step, data["length"].to(device)[trajectory])
         goal = achieved_goals[trajectory, step]
         self.last_match = TensorDict(
             cost=cost,

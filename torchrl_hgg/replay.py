@@ -23,7 +23,13 @@ from torchrl.data.replay_buffers import Sampler, Storage
 
 from torchrl_hgg._validation import Choice, check_positive_int, check_unit
 from torchrl_hgg.energy import TrajectoryEnergy
-from torchrl_hgg.episodes import EpisodeAssembler
+from torchrl_hgg.episodes import (
+    MASK_KEY,
+    EpisodeAssembler,
+    _mask_lengths,
+    episode_lengths,
+    pad_episodes,
+)
 
 RewardFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -33,7 +39,8 @@ class HERStrategy(Choice):
 
     ``"future"``: the goal achieved after a uniformly drawn step ``t' in {t+1, ..., T}``
     of the same trajectory (Andrychowicz et al. 2017, the HGG backbone);
-    ``"final"``: the last achieved goal of the trajectory.
+    ``"final"``: the last achieved goal of the trajectory. ``T`` is each
+    episode's own length where episodes end early.
     """
 
     FUTURE = "future"
@@ -54,7 +61,11 @@ class HERSampler(Sampler):
     Reference: Andrychowicz et al., "Hindsight Experience Replay", NeurIPS 2017;
     the backbone of Ren et al., "Exploration via Hindsight Goal Generation",
     NeurIPS 2019. Works on a storage whose items are whole episodes (a
-    ``[capacity, T]`` tensordict, see :class:`TrajectoryReplayBuffer`).
+    ``[capacity, T]`` tensordict, see :class:`TrajectoryReplayBuffer`). Rows
+    whose ``done_key`` is set before their last step (collector batches that
+    straddle episodes, stored as they come) are refused at the first sample
+    after they were written, as is a storage of single transitions: their
+    relabelled goals would come from other episodes.
 
     Each sample is a pair ``(trajectory, t)``: the trajectory is drawn uniformly
     (or, with ``prioritization="energy"``, proportionally to its
@@ -66,6 +77,16 @@ class HERSampler(Sampler):
     current ``ag_t``), or at ``T-1`` (``"final"``). The reward
     ``reward_fn(("next", achieved_goal), desired_goal)`` is recomputed for the
     whole batch in one call.
+
+    Episodes that end early are stored padded to ``T`` with a ``mask_key`` of
+    their valid steps (see :class:`TrajectoryReplayBuffer`). Then every
+    episode has its own length ``T_i``: ``(trajectory, t)`` is drawn uniformly
+    among the valid transitions (with ``"energy"``: the trajectory by its
+    energy, ``t`` uniformly in ``0 .. T_i-1``), ``t''`` in ``t .. T_i-1``
+    (``"future"``) or ``T_i-1`` (``"final"``), and the energy counts valid
+    steps only. A row may end with done at its last valid step. While every
+    stored episode has all ``T`` steps (no mask stored, or an all-true one)
+    the draws are those of a storage of fixed-length episodes, bit for bit.
 
     The sampler returns the indices and, as sample info, the relabelled
     ``desired_goal``, ``("next", desired_goal)`` and reward;
@@ -95,11 +116,16 @@ class HERSampler(Sampler):
             ``"energy"``. Defaults to ``"none"`` (the HGG authors' code turns
             ``"energy"`` on for their "+EBP" runs).
         energy_fn (TrajectoryEnergy, optional): energy of ``[N, T, D]`` achieved
-            goals, used when ``prioritization="energy"``. Defaults to
-            ``TrajectoryEnergy()`` (Fetch constants).
+            goals, used when ``prioritization="energy"``; called with
+            ``mask=`` (the ``[N, T]`` valid steps) where the storage holds a
+            mask. Defaults to ``TrajectoryEnergy()`` (Fetch constants).
         achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
         reward_key (NestedKey, optional): Defaults to ``("next", "reward")``.
+        done_key (NestedKey, optional): the end-of-episode flag; rows without
+            it are taken as whole episodes. Defaults to ``("next", "done")``.
+        mask_key (NestedKey, optional): the valid steps of episodes padded to
+            ``T``. Defaults to ``("collector", "mask")``, TorchRL's.
 
     Examples:
         >>> import torch
@@ -136,6 +162,8 @@ class HERSampler(Sampler):
         achieved_goal_key: NestedKey = "achieved_goal",
         desired_goal_key: NestedKey = "desired_goal",
         reward_key: NestedKey = ("next", "reward"),
+        done_key: NestedKey = ("next", "done"),
+        mask_key: NestedKey = MASK_KEY,
     ):
         if not callable(reward_fn):
             raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
@@ -153,17 +181,29 @@ class HERSampler(Sampler):
         self.desired_goal_key = unravel_key(desired_goal_key)
         self.next_desired_goal_key = unravel_key(("next", desired_goal_key))
         self.reward_key = unravel_key(reward_key)
+        self.done_key = unravel_key(done_key)
+        self.mask_key = unravel_key(mask_key)
         self._energy: torch.Tensor | None = None
         self._pending: list[torch.Tensor] = []
+        # Rows written since their episode ends were checked; None: every stored row.
+        self._unchecked: list[torch.Tensor] | None = None
+        # Valid steps of every row where the storage holds a mask, and whether all are T.
+        self._lengths: torch.Tensor | None = None
+        self._full = True
         self._minibatches = 1
 
-    # Writes only record which rows changed: the energies are computed from the
-    # storage at the next sample, once per write, in one vectorised call.
+    # Writes only record which rows changed: the energies are computed and the
+    # episode ends checked from the storage at the next sample, once per write,
+    # in one vectorised call each.
     def add(self, index: int) -> None:
-        self._pending.append(torch.as_tensor(index).reshape(-1))
+        self.extend(index)
 
     def extend(self, index: torch.Tensor) -> None:
-        self._pending.append(torch.as_tensor(index).reshape(-1))
+        rows = torch.as_tensor(index).reshape(-1)
+        if self.prioritization is Prioritization.ENERGY:  # else nothing reads them: no growth
+            self._pending.append(rows)
+        if self._unchecked is not None:
+            self._unchecked.append(rows)
 
     @staticmethod
     def _leaf(storage: Storage, key: NestedKey) -> torch.Tensor:
@@ -177,10 +217,57 @@ class HERSampler(Sampler):
         if storage.ndim != 1 or storage._storage.batch_dims != 2:
             raise RuntimeError(
                 "HERSampler needs a storage of whole episodes: ndim=1 with items of batch "
-                f"size [T] (see TrajectoryReplayBuffer), got ndim={storage.ndim} and stored "
-                f"batch size {tuple(storage._storage.batch_size)}."
+                f"size [T], got ndim={storage.ndim} and stored batch size "
+                f"{tuple(storage._storage.batch_size)}; in a storage of single transitions the "
+                "episodes cannot be told apart. Use TrajectoryReplayBuffer, whose extend cuts "
+                "collector batches into whole episodes."
             )
         return storage._storage.shape[1]
+
+    def _check_whole_episodes(self, storage: Storage, num_stored: int) -> None:
+        """Raises if a row written since the last check ends an episode before its last
+        valid step; reads those rows' valid lengths where the storage holds a mask."""
+        mask = storage._storage.get(self.mask_key, None)
+        if mask is None:
+            self._lengths, self._full = None, True
+        elif self._lengths is None:
+            # The mask is new to this sampler: every row's lengths are read.
+            self._lengths = torch.empty(storage.max_size, dtype=torch.long, device=mask.device)
+            self._unchecked = None
+        if self._unchecked == []:
+            return
+        if self._unchecked is None:
+            rows = torch.arange(num_stored)
+        else:
+            rows = torch.cat(self._unchecked).unique()
+            rows = rows[rows < num_stored]
+        lengths = None
+        if mask is not None:
+            rows = rows.to(mask.device)
+            lengths = _mask_lengths(mask[rows], self.mask_key, rows=rows)
+            self._lengths[rows] = lengths
+            self._full = bool((self._lengths[:num_stored] == mask.shape[1]).all())
+        done = storage._storage.get(self.done_key, None)
+        if done is not None:
+            rows = rows.to(done.device)
+            ends = done[rows].reshape(rows.numel(), done.shape[1], -1).any(-1)
+            if lengths is None:
+                ends = ends[:, :-1]
+            else:
+                steps = torch.arange(done.shape[1], device=done.device)
+                ends = ends & (steps < lengths.to(done.device)[:, None] - 1)
+            early = ends.any(-1)
+            if early.any():
+                first = int(early.nonzero()[0, 0])
+                raise RuntimeError(
+                    f"{int(early.sum())} stored row(s) hold more than one episode (row "
+                    f"{int(rows[first])} has a done flag at step {int(ends[first].nonzero()[0, 0])}"
+                    f" of its {done.shape[1]}, before its last valid one): HERSampler relabels "
+                    "with goals of a row's later steps, which would come from the next episode. "
+                    "Store collector batches with TrajectoryReplayBuffer, whose extend cuts them "
+                    "into whole episodes, or extend with whole episodes, one per row."
+                )
+        self._unchecked = []
 
     def _refresh_energy(self, storage: Storage, num_stored: int) -> torch.Tensor:
         capacity = storage.max_size
@@ -192,7 +279,12 @@ class HERSampler(Sampler):
             rows = torch.cat(self._pending).unique().to(ag.device)
             rows = rows[rows < num_stored]
             next_ag = self._leaf(storage, self.next_achieved_goal_key)
-            self._energy[rows] = self.energy_fn(ag[rows], next_ag[rows]).double()
+            mask = storage._storage.get(self.mask_key, None)
+            if mask is None:
+                energy = self.energy_fn(ag[rows], next_ag[rows])
+            else:
+                energy = self.energy_fn(ag[rows], next_ag[rows], mask=mask[rows])
+            self._energy[rows] = energy.double()
             self._pending = []
         return self._energy[:num_stored]
 
@@ -205,11 +297,44 @@ class HERSampler(Sampler):
                 return torch.multinomial(energy, batch_size, replacement=True, generator=self._rng)
         return torch.randint(num_stored, (batch_size,), generator=self._rng, device=device)
 
-    def _draw(self, storage: Storage, num_stored: int, horizon: int, batch_size: int, device):
-        """One minibatch's random numbers, in the order every sample has drawn them."""
-        trajectory = self._draw_trajectories(storage, num_stored, batch_size, device)
-        step = torch.randint(horizon, (batch_size,), generator=self._rng, device=device)
+    def _draw(
+        self,
+        storage: Storage,
+        num_stored: int,
+        horizon: int,
+        batch_size: int,
+        device,
+        lengths: torch.Tensor | None = None,
+    ):
+        """One minibatch's random numbers, in the order every sample has drawn them.
+
+        ``lengths`` (the stored rows' valid steps) only where some episode is shorter than T.
+        """
+        if lengths is None:
+            trajectory = self._draw_trajectories(storage, num_stored, batch_size, device)
+            step = torch.randint(horizon, (batch_size,), generator=self._rng, device=device)
+        else:
+            trajectory, step = self._draw_valid_steps(storage, num_stored, lengths, batch_size)
         return (trajectory, step, *self._draw_relabelling(step.shape, device))
+
+    def _draw_valid_steps(self, storage: Storage, num_stored: int, lengths, batch_size: int):
+        device = lengths.device
+        if self.prioritization is Prioritization.ENERGY:
+            energy = self._refresh_energy(storage, num_stored)
+            if energy.sum() > 0:
+                trajectory = torch.multinomial(
+                    energy, batch_size, replacement=True, generator=self._rng
+                )
+                own = lengths[trajectory]
+                step = (torch.rand(batch_size, generator=self._rng, device=device) * own).long()
+                # float rounding of rand * n can reach n.
+                return trajectory, torch.minimum(step, own - 1)
+        # Uniform over the valid transitions, as draws over fixed-length rows are: an
+        # index into all of them, then the row that holds it.
+        ends = lengths.cumsum(0)
+        flat = torch.randint(int(ends[-1]), (batch_size,), generator=self._rng, device=device)
+        trajectory = torch.searchsorted(ends, flat, right=True)
+        return trajectory, flat - (ends[trajectory] - lengths[trajectory])
 
     def _draw_relabelling(self, shape: torch.Size, device):
         relabel = torch.rand(shape, generator=self._rng, device=device) < self.her_ratio
@@ -218,7 +343,15 @@ class HERSampler(Sampler):
         return relabel, torch.rand(shape, generator=self._rng, device=device)
 
     @staticmethod
-    def _goal_steps(step: torch.Tensor, offset: torch.Tensor | None, horizon: int) -> torch.Tensor:
+    def _goal_steps(
+        step: torch.Tensor, offset: torch.Tensor | None, horizon: int | torch.Tensor
+    ) -> torch.Tensor:
+        """``t''`` of each sample; ``horizon`` is T, or each sample's episode length."""
+        if isinstance(horizon, torch.Tensor):
+            if offset is None:
+                return horizon - 1
+            offset = (offset * (horizon - step)).long()
+            return torch.minimum(step + offset, horizon - 1)
         if offset is None:  # "final"
             return torch.full_like(step, horizon - 1)
         offset = (offset * (horizon - step)).long()
@@ -231,7 +364,7 @@ class HERSampler(Sampler):
         step: torch.Tensor,
         relabel: torch.Tensor,
         offset: torch.Tensor | None,
-        horizon: int,
+        horizon: int | torch.Tensor,
         next_achieved: torch.Tensor,
         desired: torch.Tensor,
         reward_shape: torch.Size,
@@ -251,6 +384,8 @@ class HERSampler(Sampler):
         check_positive_int("batch_size", batch_size)
         horizon = self._check_storage(storage)
         num_stored = len(storage)
+        self._check_whole_episodes(storage, num_stored)
+        lengths = None if self._full else self._lengths[:num_stored]
         next_achieved = self._leaf(storage, self.next_achieved_goal_key)
         desired = self._leaf(storage, self.desired_goal_key)
         reward_shape = self._leaf(storage, self.reward_key).shape[2:]
@@ -261,7 +396,8 @@ class HERSampler(Sampler):
             )
         size = batch_size // self._minibatches
         draws = [
-            self._draw(storage, num_stored, horizon, size, device) for _ in range(self._minibatches)
+            self._draw(storage, num_stored, horizon, size, device, lengths)
+            for _ in range(self._minibatches)
         ]
         if len(draws) == 1:
             (draw,) = draws
@@ -270,8 +406,9 @@ class HERSampler(Sampler):
                 None if parts[0] is None else torch.cat(parts) for parts in zip(*draws, strict=True)
             ]
         trajectory, step, relabel, offset = draw
+        ends = horizon if lengths is None else lengths[trajectory]
         info = self._relabel(
-            trajectory, step, relabel, offset, horizon, next_achieved, desired, reward_shape
+            trajectory, step, relabel, offset, ends, next_achieved, desired, reward_shape
         )
         return (trajectory, step), info
 
@@ -292,6 +429,8 @@ class HERSampler(Sampler):
         Every transition appears once, its goal relabelled with probability
         ``her_ratio`` as in :meth:`sample`. This is how the HER baselines feed the
         observation and goal normalisers from each new batch of episodes.
+        Episodes padded with a ``mask_key`` give their valid transitions alone,
+        relabelled within their own length.
 
         Examples:
             >>> import torch
@@ -312,20 +451,28 @@ class HERSampler(Sampler):
             )
         num_episodes, horizon = episodes.batch_size
         next_achieved = episodes.get(self.next_achieved_goal_key)
-        trajectory = torch.arange(num_episodes, device=next_achieved.device).repeat_interleave(
-            horizon
-        )
-        step = torch.arange(horizon, device=next_achieved.device).repeat(num_episodes)
+        mask = episodes.get(self.mask_key, None)
+        if mask is None:
+            ends = horizon
+            trajectory = torch.arange(num_episodes, device=next_achieved.device).repeat_interleave(
+                horizon
+            )
+            step = torch.arange(horizon, device=next_achieved.device).repeat(num_episodes)
+            out = episodes.reshape(-1).clone(False)
+        else:
+            lengths = episode_lengths(episodes, mask_key=self.mask_key).to(next_achieved.device)
+            trajectory, step = mask.to(next_achieved.device).nonzero(as_tuple=True)
+            ends = lengths[trajectory]
+            out = episodes[mask]
         info = self._relabel(
             trajectory,
             step,
             *self._draw_relabelling(step.shape, next_achieved.device),
-            horizon,
+            ends,
             next_achieved,
             episodes.get(self.desired_goal_key),
             episodes.get(self.reward_key).shape[2:],
         )
-        out = episodes.reshape(-1).clone(False)
         for key, value in info.items():
             out.set(key, value)
         return out
@@ -333,6 +480,8 @@ class HERSampler(Sampler):
     def _empty(self) -> None:
         self._energy = None
         self._pending = []
+        self._unchecked = None
+        self._lengths, self._full = None, True
 
     def state_dict(self) -> dict[str, Any]:
         return {"energy": self._energy, "pending": list(self._pending)}
@@ -340,6 +489,9 @@ class HERSampler(Sampler):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._energy = state_dict["energy"]
         self._pending = list(state_dict["pending"])
+        # The storage it comes with is checked, and its lengths read, once, at the next sample.
+        self._unchecked = None
+        self._lengths, self._full = None, True
 
     def dumps(self, path) -> None:
         path = Path(path)
@@ -399,8 +551,17 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
     ``env.rollout(T, break_when_any_done=False)``; :meth:`extend` takes one episode
     ``[T]`` or a batch ``[B, T]`` (one per env of a batched rollout), or a
     collector's batches (``[B, frames]`` or flattened), which it cuts into whole
-    episodes, and overwrites the oldest episodes once the buffer is full. All
-    episodes must share ``T``.
+    episodes, and overwrites the oldest episodes once the buffer is full.
+
+    ``T`` is the longest episode: ``horizon`` (the env's time limit), else
+    the length of the first episodes written. Episodes that end early (an env
+    that terminates on success) are stored zero-padded to ``T`` with a
+    boolean ``mask_key`` of their valid steps, the layout of TorchRL's
+    ``trajs_per_batch`` collectors, whose batches go in as they are; shorter
+    episodes without a mask must end with done (what
+    :class:`~torchrl_hgg.episodes.EpisodeAssembler` cuts). The mask is stored
+    from the first episode shorter than ``T`` on: a buffer of fixed-length
+    episodes stores, samples and saves exactly what it always has.
     Sampling is delegated to the sampler, typically a :class:`HERSampler`, whose
     relabelled goals and rewards end up in the sampled batch (together with the
     ``"index"`` of each transition as ``(trajectory, step)``).
@@ -415,6 +576,11 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
             carries, besides the sampler's relabelled ones and ``"index"``
             (e.g. what the loss reads). Defaults to ``None``: every stored key.
             Fewer keys read faster, and the values are the same.
+        horizon (int, optional): ``T``, the longest episode stored (the env's
+            time limit). Defaults to ``None``: the length of the first
+            episodes written.
+        mask_key (NestedKey, optional): the valid steps of padded episodes,
+            the sampler's ``mask_key``. Defaults to ``("collector", "mask")``.
         **kwargs: passed to :class:`~torchrl.data.TensorDictReplayBuffer`
             (``transform``, ``prefetch``...).
 
@@ -429,6 +595,21 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         tensor([3, 0, 1])
         >>> len(buffer), buffer.sample(32).batch_size
         (4, torch.Size([32]))
+
+        Episodes that end early are padded to ``T`` with their mask:
+
+        >>> buffer = TrajectoryReplayBuffer(sampler=HERSampler(point_reward_fn()), horizon=20)
+        >>> episodes = env.rollout(20, break_when_any_done=False)
+        >>> short = episodes[:2, :10]  # as if two episodes had ended after 10 steps
+        >>> short["next", "done"][:, -1] = True
+        >>> buffer.extend(short), buffer.extend(episodes[2:])
+        (tensor([0, 1]), tensor([2]))
+        >>> lengths = buffer[:]["collector", "mask"].sum(-1)
+        >>> lengths, buffer.num_transitions
+        (tensor([10, 10, 20]), 40)
+        >>> index = buffer.sample(64)["index"]  # valid steps only
+        >>> bool((index[:, 1] < lengths[index[:, 0]]).all())
+        True
     """
 
     def __init__(
@@ -439,13 +620,22 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         batch_size: int = 256,
         device: torch.device | str = "cpu",
         sample_keys: list[NestedKey] | None = None,
+        horizon: int | None = None,
+        mask_key: NestedKey = MASK_KEY,
         **kwargs,
     ):
         self.capacity = check_positive_int("capacity", capacity)
         check_positive_int("batch_size", batch_size)
+        self.horizon = None if horizon is None else check_positive_int("horizon", horizon)
         if not isinstance(sampler, Sampler):
             raise ValueError(f"sampler must be a torchrl Sampler, got {sampler!r}.")
-        self._assembler = EpisodeAssembler()
+        self.mask_key = unravel_key(mask_key)
+        if isinstance(sampler, HERSampler) and sampler.mask_key != self.mask_key:
+            raise ValueError(
+                f"the buffer pads episodes with mask_key={self.mask_key!r} but its HERSampler "
+                f"reads mask_key={sampler.mask_key!r}: pass the same mask_key to both."
+            )
+        self._assembler = EpisodeAssembler(mask_key=self.mask_key)
         storage = _EpisodeStorage(capacity, device=device)
         if sample_keys is not None:
             storage.read_keys = [unravel_key(key) for key in sample_keys]
@@ -466,23 +656,69 @@ class TrajectoryReplayBuffer(TensorDictReplayBuffer):
         episodes at ``("next", "done")`` by an
         :class:`~torchrl_hgg.episodes.EpisodeAssembler`, unfinished episodes
         waiting for the batch that ends them (so no goal is ever relabelled
-        across an episode boundary).
+        across an episode boundary). Episodes shorter than ``T`` (padded with
+        their ``mask_key``, or ending with done) are padded to ``T``; an
+        episode longer than ``T`` raises.
         """
         tensordicts = self._assembler(tensordicts)
         if tensordicts is None:
             return torch.zeros(0, dtype=torch.long)
-        if self._storage.initialized:
-            horizon = self._storage._storage.shape[1]
-            if tensordicts.shape[1] != horizon:
-                raise ValueError(
-                    f"all episodes must have the buffer's length T={horizon}, got "
-                    f"{tensordicts.shape[1]}."
-                )
+        tensordicts = self._fit(tensordicts)
         # Writing more episodes than fit would hit the same rows twice in one
         # write: keep the newest ones, which FIFO would keep anyway.
         if tensordicts.shape[0] > self.capacity:
             tensordicts = tensordicts[-self.capacity :]
         return super().extend(tensordicts, **kwargs)
+
+    def _fit(self, episodes: TensorDictBase) -> TensorDictBase:
+        """``[E, T']`` episodes as rows of the ``[capacity, T]`` storage, padded and masked."""
+        stored = self._storage._storage if self._storage.initialized else None
+        if stored is not None:
+            horizon = stored.shape[1]
+        else:
+            horizon = self.horizon or episodes.shape[1]
+        masked = episodes.get(self.mask_key, None) is not None
+        stored_mask = stored is not None and stored.get(self.mask_key, None) is not None
+        if not (masked or stored_mask) and episodes.shape[1] == horizon:
+            return episodes
+        longest = int(episode_lengths(episodes, mask_key=self.mask_key).max())
+        if longest > horizon:
+            first = " (the length of the first episodes written)" if self.horizon is None else ""
+            raise ValueError(
+                f"an episode of {longest} steps is longer than the buffer's T={horizon}{first}: "
+                "build the buffer with horizon=<the env's time limit>, the longest episode."
+            )
+        if not masked and episodes.shape[1] < horizon:
+            done = episodes.get(self._assembler.done_key, None)
+            if done is None or not bool(done[:, -1].reshape(done.shape[0], -1).any(-1).all()):
+                raise ValueError(
+                    f"episodes of {episodes.shape[1]} steps without a {self.mask_key} do not "
+                    f"end with {self._assembler.done_key}, so they are not whole, and the buffer "
+                    f"stores T={horizon} steps: roll out T steps, or mark the valid steps of "
+                    f"padded episodes in {self.mask_key}."
+                )
+        episodes = pad_episodes(episodes, horizon, mask_key=self.mask_key)
+        if episodes.get(self.mask_key, None) is None:
+            if stored_mask:
+                episodes.set(self.mask_key, torch.ones(episodes.shape, dtype=torch.bool))
+        elif stored is not None and not stored_mask:
+            # The first episode that ends early: the stored ones have all T steps.
+            stored.set(
+                self.mask_key,
+                torch.ones(stored.shape, dtype=torch.bool, device=self._storage.device),
+            )
+        return episodes
+
+    @property
+    def num_transitions(self) -> int:
+        """The number of stored transitions: valid steps of the stored episodes."""
+        if not self._storage.initialized:
+            return 0
+        stored = self._storage._storage
+        mask = stored.get(self.mask_key, None)
+        if mask is None:
+            return len(self) * stored.shape[1]
+        return int(mask[: len(self)].sum())
 
     def state_dict(self) -> dict[str, Any]:
         """The buffer's state with only the filled rows of its preallocated storage.

@@ -9,20 +9,24 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-from gymnasium_robotics.core import GoalEnv
 
 from torchrl_hgg.envs.make import make_goal_env, make_reward_fn
 
 POINT_GOAL_ID = "torchrl_hgg/PointGoal-v0"
 
 
-class PointGoalEnv(GoalEnv):
+class PointGoalEnv(gym.Env):
     """A 2-D point that must reach a goal under the sparse goal-env reward.
 
     The point starts near ``start`` and the goal is drawn near ``goal_center``
     (uniform within ``spread`` per coordinate); each step moves it by
     ``step_size * action`` inside the box ``[-1, 1]^2``. Reward is ``-1`` while
     the point is farther than ``distance_threshold`` from the goal, else ``0``.
+
+    It has gymnasium-robotics' goal-env interface (a dict observation with
+    ``observation``, ``achieved_goal`` and ``desired_goal``, and
+    ``compute_reward``) on a plain ``gymnasium.Env``, so that the tests that use
+    it do not import the simulators.
 
     Args:
         start (tuple of float, optional): centre of the initial position.
@@ -33,6 +37,10 @@ class PointGoalEnv(GoalEnv):
             Defaults to ``0.05``.
         step_size (float, optional): displacement per unit action. Defaults to ``0.1``.
         distance_threshold (float, optional): success radius. Defaults to ``0.1``.
+        terminate_on_success (bool, optional): end the episode (``terminated``)
+            at the first step within the success radius, as gymnasium-robotics'
+            mazes with ``continuing_task=False`` do. Defaults to ``False``: the
+            episode runs to the time limit.
 
     Examples:
         >>> env = PointGoalEnv()
@@ -41,6 +49,10 @@ class PointGoalEnv(GoalEnv):
         ['achieved_goal', 'desired_goal', 'observation']
         >>> float(env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         -1.0
+        >>> env = PointGoalEnv(goal_center=(0.0, 0.0), step_size=1.0, terminate_on_success=True)
+        >>> _ = env.reset(seed=0)
+        >>> env.step(env.goal - env.position)[1:3]  # reaches the goal: reward 0, terminated
+        (0.0, True)
     """
 
     metadata = {"render_modes": []}
@@ -52,12 +64,14 @@ class PointGoalEnv(GoalEnv):
         spread: float = 0.05,
         step_size: float = 0.1,
         distance_threshold: float = 0.1,
+        terminate_on_success: bool = False,
     ):
         self.start = np.asarray(start, dtype=np.float64)
         self.goal_center = np.asarray(goal_center, dtype=np.float64)
         self.spread = spread
         self.step_size = step_size
         self.distance_threshold = distance_threshold
+        self.terminate_on_success = terminate_on_success
         box = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64)
         self.observation_space = gym.spaces.Dict(
             observation=box, achieved_goal=box, desired_goal=box
@@ -89,7 +103,8 @@ class PointGoalEnv(GoalEnv):
         self.position = np.clip(self.position + self.step_size * action, -1.0, 1.0)
         obs = self._obs()
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}))
-        return obs, reward, False, False, {"is_success": np.float32(reward == 0.0)}
+        terminated = self.terminate_on_success and reward == 0.0
+        return obs, reward, terminated, False, {"is_success": np.float32(reward == 0.0)}
 
 
 if POINT_GOAL_ID not in gym.registry:
@@ -98,6 +113,9 @@ if POINT_GOAL_ID not in gym.registry:
 
 def make_point_env(num_envs: int = 1, seed: int | None = None, **kwargs):
     """The :class:`PointGoalEnv` as a TorchRL env (20-step episodes).
+
+    ``kwargs`` go to :func:`~torchrl_hgg.envs.make.make_goal_env` and on to
+    the env (``terminate_on_success=True``, ``goal_center=...``).
 
     Examples:
         >>> env = make_point_env(num_envs=4, seed=0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import weakref
@@ -10,12 +11,21 @@ from collections.abc import Callable
 import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Composite
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
-from torchrl_hgg.envs.make import check_terminal_observations
-from torchrl_hgg.proposer import GoalProposer
+from torchrl_hgg.env_contract import check_goal_env
+from torchrl_hgg.envs.make import check_terminal_observations, find_in_env_stack
+from torchrl_hgg.proposer import GoalProposer, TargetGoals
+from torchrl_hgg.rewards import SuccessFromReward
 
 _PROPOSER_OWNERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# proposer -> the env under the TransformedEnv its transform last joined. It outlives that
+# TransformedEnv (and the transform), so a check on the env below can tell that an
+# `env.append_transform(t)` whose result was dropped left `env` without its transform.
+_APPENDED_OVER: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# copy made by HGGTransform.clone() -> (its original, the env the original sat over then).
+_COPIES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _claim(proposer, transform) -> None:
@@ -34,6 +44,110 @@ def _claim(proposer, transform) -> None:
     _PROPOSER_OWNERS[proposer] = weakref.ref(transform)
 
 
+def _env_of(transform: Transform) -> EnvBase | None:
+    """The env whose stack holds ``transform``, or ``None``.
+
+    TorchRL's ``container`` raises for a transform in a ``Compose`` that is in no env.
+    """
+    try:
+        return transform.container
+    except (AttributeError, ValueError):
+        return None
+
+
+def _in_live_env(transform: Transform | None) -> bool:
+    env = None if transform is None else _env_of(transform)
+    return env is not None and any(
+        item is transform for _, item in find_in_env_stack(env, HGGTransform)
+    )
+
+
+def _lost_proposers(env: EnvBase) -> list:
+    """Proposers whose transform was appended over an env of ``env``'s stack but is not in it."""
+    stack = find_in_env_stack(env, (EnvBase, HGGTransform), start=True)
+    envs = {id(item) for _, item in stack if isinstance(item, EnvBase)}
+    held = {id(item.proposer) for _, item in stack if isinstance(item, HGGTransform)}
+    return [
+        proposer
+        for proposer, below in list(_APPENDED_OVER.items())
+        if id(below()) in envs and id(proposer) not in held
+    ]
+
+
+def check_goal_proposals(env: EnvBase) -> None:
+    """Raises if the env a run trains does not explore with the HGGTransform meant for it.
+
+    Catches the layouts under which training would silently run plain HER, or
+    match each env alone:
+
+    - an ``HGGTransform`` inside a sub-env of a ``SerialEnv``: each matches its
+      own env's target alone (K = 1) instead of the K targets reset together;
+    - a copy made by :meth:`HGGTransform.clone` (copies explore the env's own
+      goals: they are for eval envs);
+    - a transform appended over an env of ``env``'s stack that is not part of
+      ``env``: on an env that is not a ``TransformedEnv`` (a ``SerialEnv``,
+      a ``GymEnv``), ``env.append_transform(t)`` returns a new env and leaves
+      ``env`` unchanged.
+
+    Only transforms appended over an env of ``env``'s own stack are looked at,
+    so other envs of the process (eval envs, other runs' envs) never raise.
+    Call it on the env a run trains, not on eval envs (their copies raise).
+    The :class:`~torchrl_hgg.cycle.TrainingCycle` calls it on its env, and
+    every ``HGGTransform`` calls it at its first reset on the env that holds
+    it. A ``SerialEnv`` that has not started is started, to see its sub-envs;
+    those of a ``ParallelEnv`` live in its workers, where a transform refuses
+    to run.
+
+    Examples:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.envs import SerialEnv
+        >>> from torchrl_hgg.pool import TrajectoryPool
+        >>> from torchrl_hgg.proposer import HGGGoalProposer
+        >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
+        >>> actor = TensorDictModule(lambda o, g: g - o, ["observation", "desired_goal"], ["action"])
+        >>> critic = TensorDictModule(lambda o, g, a: a[..., :1], ["observation", "desired_goal", "action"], ["state_action_value"])
+        >>> proposer = HGGGoalProposer(actor, critic, TrajectoryPool(), d_max=2.0)
+        >>> env = SerialEnv(2, make_point_env)
+        >>> env.append_transform(HGGTransform(proposer, point_reward_fn())).batch_size  # dropped
+        torch.Size([2])
+        >>> check_goal_proposals(env)
+        Traceback (most recent call last):
+        ...
+        ValueError: an HGGTransform (proposer HGGGoalProposer) was appended over this env but is not part of it: ...
+        >>> env = env.append_transform(HGGTransform(proposer, point_reward_fn()))
+        >>> check_goal_proposals(env)
+    """
+    for where, transform in find_in_env_stack(env, HGGTransform, start=True):
+        if ".sub_env[" in where and not isinstance(transform.proposer, TargetGoals):
+            raise ValueError(
+                f"{where} is an HGGTransform inside a sub-env of a batched env: each sub-env's "
+                "transform would match its own env's target alone (K = 1) instead of the K "
+                "targets reset together. Append one HGGTransform to the batched env: "
+                "TransformedEnv(SerialEnv(n, make_env), HGGTransform(proposer, reward_fn))."
+            )
+        if transform in _COPIES:
+            raise ValueError(
+                f"{where} is a copy of an HGGTransform (made by clone(), or by TorchRL when it "
+                "wraps an env that has transforms or inserts one before a single transform): a "
+                "copy explores the env's own goals, it is meant for eval envs. Train with the "
+                "transform itself: append it last (env.append_transform(t) on a TransformedEnv "
+                "keeps the transforms already there), or build the stack at once, "
+                "TransformedEnv(base_env, Compose(..., HGGTransform(proposer, reward_fn)))."
+            )
+    lost = _lost_proposers(env)
+    if lost:
+        gc.collect()  # proposers left in unreachable garbage are no lost ones
+        lost = _lost_proposers(env)
+    if lost:
+        raise ValueError(
+            f"an HGGTransform (proposer {type(lost[0]).__name__}) was appended over this env but "
+            "is not part of it: on an env that is not a TransformedEnv (a SerialEnv, a GymEnv) "
+            "env.append_transform(t) returns a new env and leaves env unchanged, so training this "
+            "env would run plain HER. Keep the env it returns, env = env.append_transform(t) (or "
+            "env = TransformedEnv(env, t)), and train that one."
+        )
+
+
 class HGGTransform(Transform):
     """Replaces the desired goal of every reset episode by an HGG exploration goal.
 
@@ -45,7 +159,7 @@ class HGGTransform(Transform):
     the proposals to ``desired_goal_key``; the env's own goal is kept under
     ``target_goal_key``. On every step the exploration goal stays in
     ``desired_goal_key``, and reward and success are recomputed against it with
-    ``reward_fn`` (success is ``reward == 0``).
+    ``reward_fn`` and ``success_fn``.
 
     Partial resets of batched envs (a ``"_reset"`` mask) only query goals for
     the envs being reset; the others keep their episode's goals. Append the
@@ -55,7 +169,21 @@ class HGGTransform(Transform):
     processes, raises with that advice instead of silently matching each env
     alone. The
     exploration goal of a running episode is read from the input tensordict of
-    each step, where a rollout or collector carries it.
+    each step, where a rollout or collector carries it. In a partial step (a
+    ``"_step"`` mask) the envs that wait keep their target, and their reward
+    and success are the env's (a step they did not take).
+
+    On an env that is not a ``TransformedEnv`` (a ``SerialEnv``),
+    ``env.append_transform(t)`` returns a new env and leaves ``env`` as it
+    was: keep it, ``env = env.append_transform(t)``.
+    :func:`check_goal_proposals` (called by the training cycle) raises on the
+    env left behind, and on an ``HGGTransform`` inside sub-envs.
+
+    :meth:`clone` (TorchRL's recipes build eval envs with
+    ``train_env.transform.clone()``) gives a copy that explores the env's own
+    goals and shares nothing that changes with the original: it has
+    ``enabled=False`` and a :class:`~torchrl_hgg.proposer.TargetGoals`
+    proposer, so it cannot propose from, or feed, the original's pool.
 
     Two rewards: the env's own reward, against the target, is kept as
     ``("next", target_reward_key)``; ``("next", reward_key)`` becomes the
@@ -83,6 +211,13 @@ class HGGTransform(Transform):
             dimension reduced (see :func:`~torchrl_hgg.envs.make.make_reward_fn`).
 
     Keyword Args:
+        success_fn (callable, optional): the env's success test,
+            ``success_fn(achieved_goal, desired_goal) -> bool tensor`` with the
+            reward's shape, which recomputes ``("next", success_key)`` against the
+            exploration goal. Defaults to ``None``:
+            :class:`~torchrl_hgg.rewards.SuccessFromReward` of ``reward_fn``
+            (the reward equals its value at the goal), right for the ``{-1, 0}``
+            and the ``{0, 1}`` conventions.
         enabled (bool, optional): whether goals are replaced. Defaults to ``True``.
         achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
@@ -99,7 +234,8 @@ class HGGTransform(Transform):
             proposer's ``pool``, if it has one, as soon as it ends, so that the
             next reset matches against it; an episode cut short by a reset
             before its done (a rollout shorter than the env's time limit) is
-            not offered: the pool keeps whole episodes of one length. With
+            not offered: the pool keeps whole episodes. Episodes that end
+            early (the env terminates) are offered with their own length. With
             ``False`` the user feeds the pool (``pool.add(rollout)``; not both,
             or every trajectory enters twice). Defaults to ``True``.
         observation_key (NestedKey, optional): the observation whose first
@@ -137,6 +273,7 @@ class HGGTransform(Transform):
         proposer: GoalProposer,
         reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
         *,
+        success_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
         enabled: bool = True,
         achieved_goal_key: NestedKey = "achieved_goal",
         desired_goal_key: NestedKey = "desired_goal",
@@ -156,6 +293,10 @@ class HGGTransform(Transform):
             )
         if not callable(reward_fn):
             raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
+        if success_fn is not None and not callable(success_fn):
+            raise ValueError(
+                f"success_fn must be callable or None (success from reward_fn), got {success_fn!r}."
+            )
         if not isinstance(enabled, bool):
             raise ValueError(f"enabled must be a bool, got {enabled!r}.")
         if not isinstance(allow_child_process, bool):
@@ -177,6 +318,7 @@ class HGGTransform(Transform):
         self._checked_parent = False
         self.proposer = proposer
         self.reward_fn = reward_fn
+        self.success_fn = SuccessFromReward(reward_fn) if success_fn is None else success_fn
         self.enabled = enabled
         self.achieved_goal_key = achieved_goal_key
         self.desired_goal_key = desired_goal_key
@@ -196,6 +338,8 @@ class HGGTransform(Transform):
         reward_spec = self.parent.full_reward_spec[self.reward_key] if self.parent else None
         shape = reward_spec.shape if reward_spec is not None else (*target.shape[:-1], 1)
         tensordict_reset.set(self.target_reward_key, torch.zeros(shape, device=target.device))
+        if self in _COPIES:
+            self._check_copy()
         if not self.enabled:
             return tensordict_reset
         in_child = multiprocessing.parent_process() is not None and not self.allow_child_process
@@ -211,6 +355,16 @@ class HGGTransform(Transform):
             )
         if not self._checked_parent and self.parent is not None:
             check_terminal_observations(self.parent)
+            check_goal_proposals(_env_of(self))
+            check_goal_env(
+                self.parent,
+                self.reward_fn,
+                needs_success=False,
+                goal=target,
+                observation_key=self.observation_key,
+                achieved_goal_key=self.achieved_goal_key,
+                desired_goal_key=self.desired_goal_key,
+            )
             self._checked_parent = True
         batch_shape = tensordict_reset.batch_size
         resetting = self._reset_mask(tensordict, batch_shape).reshape(-1)
@@ -271,12 +425,14 @@ class HGGTransform(Transform):
 
     def _offer(self, finished: torch.Tensor) -> None:
         """Offers the recorded episodes of envs ``finished`` to the pool, in env order."""
-        for length in torch.unique(self._episode_length[finished]).tolist():
-            ended = finished[self._episode_length[finished] == length]
-            self._pool.extend(
-                self._episode_goals[ended, :length].clone(),
-                initial_observation=self._episode_start[ended].clone(),
-            )
+        if not finished.numel():
+            return
+        goals = self._episode_length[finished]  # m(s_0..s_T): one more than the steps
+        self._pool.extend(
+            self._episode_goals[finished, : int(goals.max())].clone(),
+            initial_observation=self._episode_start[finished].clone(),
+            lengths=goals - 1,
+        )
         self._episode_length[finished] = 0
 
     def _reset_mask(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> torch.Tensor:
@@ -291,29 +447,117 @@ class HGGTransform(Transform):
         # The mask has the done shape, [*batch, 1]: any entry resets the env.
         return reset.reshape(*batch_shape, -1).any(-1).cpu()
 
+    def _waiting(self, tensordict: TensorDictBase) -> torch.Tensor | None:
+        """The envs a partial step leaves waiting, ``[*batch]``; ``None`` if all step."""
+        stepping = tensordict.get("_step", None)
+        if stepping is None:
+            return None
+        stepping = stepping.reshape(*tensordict.batch_size, -1).any(-1)
+        return None if bool(stepping.all()) else ~stepping
+
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         target = next_tensordict.get(self.desired_goal_key)
+        waiting = self._waiting(tensordict)
+        if waiting is not None:
+            # A batched env fills a waiting env's "next" from its input, where the
+            # desired goal is the exploration goal: its target is the input's.
+            kept = tensordict.get(self.target_goal_key)
+            target = torch.where(self._env_shaped(waiting, target), kept, target)
         next_tensordict.set(self.target_goal_key, target.clone())
-        next_tensordict.set(self.target_reward_key, next_tensordict.get(self.reward_key).clone())
+        env_reward = next_tensordict.get(self.reward_key)
+        next_tensordict.set(self.target_reward_key, env_reward.clone())
         if not self.enabled:
             return next_tensordict
         goal = tensordict.get(self.desired_goal_key)
         next_tensordict.set(self.desired_goal_key, goal.clone())
-        reward = self.reward_fn(next_tensordict.get(self.achieved_goal_key), goal)
-        env_reward = next_tensordict.get(self.reward_key)
+        achieved = next_tensordict.get(self.achieved_goal_key)
+        reward = self.reward_fn(achieved, goal)
         if reward.numel() != env_reward.numel():
             raise ValueError(
                 f"reward_fn returned a reward of shape {tuple(reward.shape)} for goals of shape "
                 f"{tuple(goal.shape)}; one reward per env ({tuple(env_reward.shape)}, goal "
                 "dimension reduced) is needed: see make_reward_fn."
             )
-        next_tensordict.set(self.reward_key, reward.reshape(env_reward.shape).to(env_reward))
+        reward = reward.reshape(env_reward.shape).to(env_reward)
+        if waiting is not None:
+            reward = torch.where(self._env_shaped(waiting, reward), env_reward, reward)
+        next_tensordict.set(self.reward_key, reward)
         success = next_tensordict.get(self.success_key, None)
         if success is not None:
-            next_tensordict.set(self.success_key, (reward == 0).reshape(success.shape).to(success))
+            reached = self.success_fn(achieved, goal).reshape(success.shape).to(success)
+            if waiting is not None:
+                reached = torch.where(self._env_shaped(waiting, success), success, reached)
+            next_tensordict.set(self.success_key, reached)
         if self._pool is not None:
             self._record_step(tensordict, next_tensordict)
         return next_tensordict
+
+    @staticmethod
+    def _env_shaped(waiting: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """The ``[*batch]`` mask ``waiting`` broadcast to an entry of shape ``[*batch, ...]``."""
+        extra = like.dim() - waiting.dim()
+        return waiting.reshape(*waiting.shape, *([1] * extra)).to(like.device)
+
+    def clone(self) -> HGGTransform:
+        """A copy for another env (an eval env) that explores that env's own goals.
+
+        The copy has the same keys, ``reward_fn`` and ``success_fn`` (so the
+        same specs), ``enabled=False`` and a
+        :class:`~torchrl_hgg.proposer.TargetGoals` proposer, and episode records
+        of its own: whatever runs it, the original's proposer, pool and running
+        episodes stay untouched. TorchRL also clones transforms to build the
+        parent env of later transforms, and when it wraps an env that has
+        transforms (``TransformedEnv(env_with_hgg, t)``) or inserts a transform
+        before a single one: at its first reset, a copy standing over the env
+        its original was appended to while the original is part of no env
+        raises, as that env would otherwise run plain HER.
+
+        Examples:
+            >>> from torchrl.envs import TransformedEnv
+            >>> from torchrl_hgg.proposer import TargetGoals
+            >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
+            >>> transform = HGGTransform(TargetGoals(), point_reward_fn())
+            >>> train_env = TransformedEnv(make_point_env(num_envs=2), transform)
+            >>> eval_env = TransformedEnv(make_point_env(num_envs=2), train_env.transform.clone())
+            >>> copy = eval_env.transform[-1]
+            >>> copy.enabled, copy.proposer is transform.proposer, "target_goal" in eval_env.observation_spec
+            (False, False, True)
+        """
+        copy = super().clone()
+        copy.proposer = TargetGoals()
+        copy.enabled = False
+        copy._episode_goals = copy._episode_length = copy._episode_start = None
+        copy._checked_parent = False
+        env = _env_of(self)
+        below = weakref.ref(env.base_env) if isinstance(env, TransformedEnv) else None
+        _COPIES[copy] = (weakref.ref(self), below)
+        return copy
+
+    def _check_copy(self) -> None:
+        original, below = _COPIES[self]
+        env = _env_of(self)
+        over_the_same_env = (
+            below is not None and isinstance(env, TransformedEnv) and env.base_env is below()
+        )
+        if over_the_same_env and not _in_live_env(original()):
+            raise ValueError(
+                "this env explores with a copy of an HGGTransform whose original is part of no "
+                "env: TorchRL copies the transforms of an env it wraps (TransformedEnv(env, t) "
+                "over an env that has transforms) and a single transform it inserts before "
+                "(insert_transform), and a copy explores the env's own goals, so this env would "
+                "run plain HER. Append to the env instead (env.append_transform(t) on a "
+                "TransformedEnv keeps the transforms already there), or build the stack at once, "
+                "TransformedEnv(base_env, Compose(..., HGGTransform(proposer, reward_fn), ...))."
+            )
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        env = _env_of(self)
+        if isinstance(env, TransformedEnv) and self not in _COPIES:
+            try:
+                _APPENDED_OVER[self.proposer] = weakref.ref(env.base_env)
+            except TypeError:  # not weak-referenceable: nothing to check against
+                pass
 
     def _check_goal_keys(self, keys) -> None:
         keys = list(keys)

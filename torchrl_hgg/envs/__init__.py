@@ -1,6 +1,13 @@
 """The paper's task distributions as gymnasium and TorchRL environments."""
 
-from torchrl_hgg.envs.make import check_terminal_observations, make_goal_env, make_reward_fn
+from torchrl_hgg.envs.make import (
+    check_terminal_observations,
+    env_rng_states,
+    gym_envs,
+    make_goal_env,
+    make_reward_fn,
+    set_env_rng_states,
+)
 from torchrl_hgg.envs.tasks import (
     DISTRIBUTIONS,
     TASK_SPECS,
@@ -24,8 +31,11 @@ __all__ = [
     "check_terminal_observations",
     "task_spec",
     "env_id",
+    "env_rng_states",
+    "gym_envs",
     "make_env",
     "make_goal_env",
     "make_reward_fn",
     "register_tasks",
+    "set_env_rng_states",
 ]

@@ -8,7 +8,6 @@ the simulator's own model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from enum import Enum
 
 import mujoco
@@ -21,7 +20,7 @@ from gymnasium_robotics.envs.fetch.slide import MujocoFetchSlideEnv
 from gymnasium_robotics.utils import rotations
 
 from torchrl_hgg.envs.joint_index import RobotJointIndex, built_for_model
-from torchrl_hgg.envs.regions import Region, Segment
+from torchrl_hgg.envs.regions import Region, Segment, Wall
 
 WALL_GEOM = "hgg_wall"
 
@@ -36,33 +35,6 @@ class Origin(str, Enum):
 
     TABLE = "table"
     GRIPPER = "gripper"
-
-
-@dataclass(frozen=True)
-class Wall:
-    """A static box wall standing on the table along a segment (appendix B.3).
-
-    Args:
-        start, end: the segment on the table, relative to the table origin;
-            only axis-aligned segments along x or y are supported.
-        thickness (float): wall thickness across the segment. Defaults to ``0.05``.
-        height (float): wall height above the table surface. Defaults to ``0.08``.
-    """
-
-    start: tuple[float, float, float]
-    end: tuple[float, float, float]
-    thickness: float = 0.05
-    height: float = 0.08
-
-    def half_size(self) -> np.ndarray:
-        delta = np.abs(np.asarray(self.end) - np.asarray(self.start))
-        if np.count_nonzero(delta[:2]) != 1:
-            raise ValueError(f"Wall segment must be axis-aligned in x or y, got {self}.")
-        half = np.where(delta[:2] > 0, delta[:2] / 2, self.thickness / 2)
-        return np.array([half[0], half[1], self.height / 2])
-
-    def center(self) -> np.ndarray:
-        return (np.asarray(self.start) + np.asarray(self.end)) / 2
 
 
 class _FetchObservationIndex:

@@ -37,9 +37,8 @@ import gymnasium as gym
 import numpy as np
 
 from torchrl_hgg._validation import Choice, check_choice
-from torchrl_hgg.envs.fetch import Wall
 from torchrl_hgg.envs.make import make_goal_env
-from torchrl_hgg.envs.regions import Segment
+from torchrl_hgg.envs.regions import Segment, Wall
 
 TASKS = (
     "FetchPush",
