@@ -49,6 +49,7 @@ from torchrl_hgg.checkpoint import Checkpoint
 from torchrl_hgg.cycle import NormalizerData, Schedule
 from torchrl_hgg.envs.maze import maze_of
 from torchrl_hgg.envs.tasks import task_spec
+from torchrl_hgg.episodes import episode_lengths
 from torchrl_hgg.matching import task_set_distance
 from torchrl_hgg.oracle import OracleEstimator
 
@@ -584,13 +585,16 @@ def train(cfg: Config) -> Path:
             result = training.run()
             check_finite(result, cycle_index, saved_at=counters["cycle_index"])
             episodes = result["episodes"]
-            env_steps += episodes.numel()
+            # Episodes that end early are padded to the horizon: count their own steps.
+            lengths = episode_lengths(episodes)
+            env_steps += int(lengths.sum())
 
             # Log the exploration: goals explored toward and success on the targets
             first = episodes[:, 0]
             targets = first.get("target_goal", first["desired_goal"])
             goals = first["desired_goal"]
-            reached = success_fn(episodes["next", "achieved_goal"][:, -1], targets)
+            last = episodes["next", "achieved_goal"][torch.arange(len(lengths)), lengths - 1]
+            reached = success_fn(last, targets)
             row = {
                 "epoch": cycle_index // cfg.cycles,
                 "cycle": cycle_index,

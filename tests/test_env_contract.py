@@ -79,3 +79,11 @@ def test_an_autoresetting_vector_env_is_refused():
     )
     with pytest.raises(GoalEnvError, match="autoreset_mode=SAME_STEP"):
         check_goal_env(GymWrapper(vector))
+
+
+def test_double_to_float_outside_a_serial_env_is_refused_for_partial_steps():
+    """It failed at the first partial step with a bare dtype error (issue #42)."""
+    env = TransformedEnv(SerialEnv(2, lambda: GymEnv("FetchReach-v4")), DoubleToFloat())
+    check_goal_env(env, needs_success=False)  # schedule="cycle" steps every env: fine
+    with pytest.raises(GoalEnvError, match="DoubleToFloat is appended outside the batched env"):
+        check_goal_env(env, partial_steps=True, needs_success=False)

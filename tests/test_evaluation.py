@@ -92,3 +92,20 @@ def test_background_evaluation_gives_the_in_place_figures():
     finally:
         worker.close()
     assert not worker._process.is_alive()
+
+
+def test_an_episode_that_ends_early_is_scored_at_its_own_end():
+    """A terminating env is reset inside the rollout: its last step belongs to the next
+    episode (issue #42). Success at termination must count."""
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_hgg.envs.make import make_goal_env
+    from torchrl_hgg.testing import POINT_GOAL_ID
+
+    steer = TensorDictModule(
+        lambda obs, goal: ((goal - obs) / 0.1).clamp(-1, 1), ["observation", "desired_goal"],
+        ["action"],
+    )  # fmt: skip
+    env = make_goal_env(POINT_GOAL_ID, num_envs=4, seed=0, terminate_on_success=True)
+    success, distance = evaluate(env, steer, horizon=20)
+    assert success == 1.0 and distance < 0.1

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import NestedKey, unravel_key
 from torchrl.data import Bounded
-from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
+from torchrl.envs import Compose, DoubleToFloat, EnvBase, StepCounter, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 
 from torchrl_hgg.rewards import RewardRange, reward_range_of
@@ -281,6 +281,21 @@ def check_goal_env(
             "schedule='episode' needs an env that honours TorchRL's partial steps (a '_step' "
             "mask): a SerialEnv / ParallelEnv, or a batched make_goal_env."
         )
+    if partial_steps:
+        above = []
+        for part in _stack(env):
+            if not isinstance(part, BatchedEnvBase):
+                above.append(part)
+                continue
+            # Over TorchRL's batched envs only (make_goal_env's own wrapper steps masks itself).
+            if any(isinstance(t, DoubleToFloat) for t in above):
+                problems.append(
+                    "DoubleToFloat is appended outside the batched env: a partial step writes "
+                    "the stepped envs' float64 values into the batch's float32 entries and "
+                    "fails. Append it to each single env, inside: SerialEnv(n, lambda: "
+                    "TransformedEnv(GymEnv(...), DoubleToFloat()))."
+                )
+            break
     if problems:
         raise GoalEnvError(problems)
     return GoalEnvFacts(

@@ -36,13 +36,17 @@ def evaluate(
     success_key: NestedKey = "is_success",
     achieved_goal_key: NestedKey = "achieved_goal",
     desired_goal_key: NestedKey = "desired_goal",
+    done_key: NestedKey = "done",
 ) -> tuple[float, float]:
     """Success rate and final goal distance of deterministic episodes, scored at their last step.
 
     Rolls ``eval_env`` out for ``horizon`` steps with ``actor`` under
-    ``ExplorationType.DETERMINISTIC`` (no reset on done) and averages, over its
-    batch, the success flag of the last step and the Euclidean distance between
-    the achieved and the desired goal there: the paper's test metric.
+    ``ExplorationType.DETERMINISTIC`` and averages, over its batch, the success
+    flag of each episode's last step (its first ``("next", done_key)``, else
+    the rollout's last step: an env that ends an episode early is scored
+    there, not on the episode the rollout starts after it) and the Euclidean
+    distance between the achieved and the desired goal there: the paper's test
+    metric.
 
     Args:
         eval_env (EnvBase): goal-conditioned env on the target distribution, a
@@ -54,6 +58,8 @@ def evaluate(
         success_key (NestedKey, optional): Defaults to ``"is_success"``.
         achieved_goal_key (NestedKey, optional): Defaults to ``"achieved_goal"``.
         desired_goal_key (NestedKey, optional): Defaults to ``"desired_goal"``.
+        done_key (NestedKey, optional): the end-of-episode flag inside ``"next"``.
+            Defaults to ``"done"``.
 
     Returns:
         the success rate and the mean final goal distance, as Python floats.
@@ -68,7 +74,13 @@ def evaluate(
     """
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         rollout = eval_env.rollout(horizon, actor, break_when_any_done=False)
-    final = rollout[..., -1]["next"]
+    rollout = rollout.reshape(-1, rollout.shape[-1])  # one env has no batch dimension
+    # An episode that ends early (a terminating env) is scored at its own end: the
+    # rollout resets it there and goes on with a new episode.
+    done = rollout.get(("next", done_key)).reshape(*rollout.shape, -1).any(-1)
+    done[:, -1] = True
+    end = done.float().argmax(-1)
+    final = rollout[torch.arange(rollout.shape[0]), end]["next"]
     success = final[success_key].float().mean().item()
     distance = (final[achieved_goal_key] - final[desired_goal_key]).norm(dim=-1).mean().item()
     return success, distance
