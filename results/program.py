@@ -93,6 +93,13 @@ PROBES_B = (
 # the wall). Budget: the 60-cycle probe of HGG seed 0 on the simulator's own.
 UMAZE_FAR = "+env_kwargs.maze_map=[[1,1,1,1,1],[1,g,0,0,1],[1,1,1,0,1],[1,r,0,0,1],[1,1,1,1,1]]"
 MAZE = ("epochs=1", "cycles=60", "checkpoint_every=1")
+# PointMaze's Medium maze (600-step episodes, twice the U's cycle), far: start and goal
+# two cells apart in a straight line across a wall, about eight around it.
+MEDIUM_FAR = (
+    "+env_kwargs.maze_map=[[1,1,1,1,1,1,1,1],[1,0,0,1,1,0,0,1],[1,0,0,1,0,0,0,1],"
+    "[1,1,0,0,0,1,1,1],[1,0,0,1,0,0,0,1],[1,0,1,0,0,1,0,1],[1,0,0,r,1,g,0,1],"
+    "[1,1,1,1,1,1,1,1]]"
+)
 
 LANES = {
     "a": (
@@ -139,6 +146,8 @@ LANES = {
         Sweep(42, "results/fetchpush_v4", ("hgg+ebp", "her+ebp"), (0, 1),
               ("task=FetchPush-v4", "goal_noise_dims=[0,1]", "energy_height_index=2",
                "epochs=1", "cycles=80", "checkpoint_every=1")),
+        Sweep(42, "results/pointmaze_medium", ("hgg", "her"), (0, 1, 2),
+              ("task=PointMaze_Medium-v3", *MAZE), spans_sessions=True),
     ),
     "b": (
         Sweep(14, "results/fetchpush_obstacle", ("hgg+ebp",), (0, 1, 2),
@@ -174,6 +183,8 @@ LANES = {
                "checkpoint_every=1")),
         Sweep(42, "results/pointmaze_umaze_far", ("hgg", "her"), (0, 1, 2),
               ("task=PointMaze_UMaze-v3", UMAZE_FAR, *MAZE)),
+        Sweep(42, "results/pointmaze_medium_far", ("hgg", "her"), (0, 1, 2),
+              ("task=PointMaze_Medium-v3", MEDIUM_FAR, *MAZE), spans_sessions=True),
     ),
 }  # fmt: skip
 
