@@ -18,6 +18,7 @@ from recipes.tasks import (
     run_env_id,
     run_reward_fn,
     run_reward_range,
+    run_success_fn,
     run_task_spec,
     success_info_key,
 )
@@ -209,6 +210,7 @@ def make_buffer(cfg, sample_keys=None) -> tuple[TrajectoryReplayBuffer, HERSampl
         strategy=cfg.her_strategy,
         prioritization=cfg.prioritization,
         energy_fn=energy_fn,
+        terminal_success_fn=run_success_fn(reward_fn) if cfg.goal_terminates else None,
     )
     buffer = TrajectoryReplayBuffer(
         sampler=sampler,

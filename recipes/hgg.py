@@ -47,7 +47,7 @@ from torchrl_hgg import DISTRIBUTIONS, TASKS, UpdateImplementation, env_id
 from torchrl_hgg._validation import check_choice
 from torchrl_hgg.checkpoint import Checkpoint
 from torchrl_hgg.cycle import NormalizerData, Schedule
-from torchrl_hgg.envs.maze import maze_of
+from torchrl_hgg.envs.maze import check_maze_spacing, maze_of
 from torchrl_hgg.envs.tasks import task_spec
 from torchrl_hgg.episodes import episode_lengths
 from torchrl_hgg.matching import task_set_distance
@@ -145,6 +145,10 @@ class Config:
     batch_size: int = 256  # transitions per minibatch
     her_ratio: float = 0.8  # share of minibatch goals relabelled with achieved goals
     her_strategy: str = "future"  # future (a later step of the episode) | final (its last step)
+    # The env ends an episode when its goal is reached (e.g. PointMaze with
+    # +env_kwargs.continuing_task=false): each sampled transition's terminal flag then
+    # follows its own, relabelled goal, not the env's.
+    goal_terminates: bool = False
     # What feeds the observation and goal normalisers: one minibatch per episode
     # drawn like the training batches, prioritisation included (sampled, the HGG
     # authors' code), or every new transition with HER-relabelled goals (rollout,
@@ -271,6 +275,8 @@ def check_task(cfg: Config) -> None:
                 f"{name}={value!r} is not available for a gymnasium id ({needs}); "
                 f"allowed: {', '.join(allowed)}."
             )
+    if cfg.distance == "graph":
+        check_maze_spacing(maze, cfg.graph_spacing)
     run_task_spec(cfg)  # refuses an env that breaks the contract, in one message
 
 
@@ -448,6 +454,7 @@ def check_config(cfg: Config) -> None:
             "reward_range": None,
             "goal_noise_dims": None,
             "energy_height_index": None,
+            "goal_terminates": False,
             "distance_placement": "goal_term",
             "graph_spacing": 0.025,
             "graph_stencil": 2,

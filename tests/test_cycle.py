@@ -378,3 +378,20 @@ def test_rollout_normalizer_data_reads_valid_transitions_only():
     lengths = check_whole_padded_episodes(cycle.run()["episodes"])
     assert bool((lengths < HORIZON).any())
     assert step.normalizer_rows == lengths.tolist()
+
+
+def test_an_achieved_goal_of_another_name_is_taken_from_the_sampler():
+    """The contract check asked for an achieved_goal_key the cycle does not have (issue #42)."""
+    from torchrl.envs import RenameTransform
+
+    env = TransformedEnv(
+        make_point_env(num_envs=2, seed=0),
+        RenameTransform(["achieved_goal"], ["ag"], create_copy=False),
+    )
+    step = CountingStep()
+    buffer = TrajectoryReplayBuffer(
+        sampler=HERSampler(point_reward_fn(), achieved_goal_key="ag"), capacity=10, batch_size=8
+    )
+    cycle = TrainingCycle(env, VersionedPolicy(step), buffer, step, episodes=2, horizon=HORIZON,
+                          updates_per_episode=1, warmup_steps=0)  # fmt: skip
+    assert cycle.run()["episodes"].batch_size == (2, HORIZON)

@@ -87,3 +87,18 @@ def test_double_to_float_outside_a_serial_env_is_refused_for_partial_steps():
     check_goal_env(env, needs_success=False)  # schedule="cycle" steps every env: fine
     with pytest.raises(GoalEnvError, match="DoubleToFloat is appended outside the batched env"):
         check_goal_env(env, partial_steps=True, needs_success=False)
+
+
+def test_a_dense_reward_is_refused():
+    """FetchPushDense passed as "sparse" and clipped its targets at [-86603, 0] (issue #42)."""
+    from torchrl_hgg import make_goal_env, make_reward_fn
+
+    env = make_goal_env("FetchReachDense-v4")
+    with pytest.raises(GoalEnvError, match="not a sparse goal reward.*dense reward"):
+        check_goal_env(env, make_reward_fn("FetchReachDense-v4"))
+
+
+def test_the_time_limit_of_a_serial_env_not_started_yet_is_read():
+    """The check starts it (no reset, no step): it passed the first call and failed later."""
+    with pytest.raises(GoalEnvError, match="horizon=10 but the env ends its episodes after 20"):
+        check_goal_env(SerialEnv(2, make_point_env), point_reward_fn(), horizon=10)

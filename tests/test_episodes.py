@@ -144,3 +144,19 @@ def test_real_env_rollout_across_resets():
     # Within an episode each step starts where the previous one ended; each ends done.
     assert torch.equal(both["observation"][:, 1:], both["next", "observation"][:, :-1])
     assert bool(both["next", "done"][:, -1].all()) and not bool(both["next", "done"][:, :-1].any())
+
+
+def test_padded_pieces_of_episodes_are_refused():
+    """A split_trajs batch pads the pieces it cut at its edge (issue #42 review): taken as
+    whole, a piece would be an episode, and the next batch's rest another."""
+    from tensordict import TensorDict
+
+    from torchrl_hgg.episodes import EpisodeAssembler
+
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    done = torch.tensor([[False, False, True], [False, False, False]]).unsqueeze(-1)
+    batch = TensorDict({"collector": {"mask": mask}, "next": {"done": done}}, [2, 3])
+    with pytest.raises(ValueError, match="padded episode 1 ends after 2 of 3 steps without"):
+        EpisodeAssembler()(batch)
+    done[1, 1] = True  # it ended there: a whole, shorter episode
+    assert EpisodeAssembler()(batch) is batch

@@ -246,3 +246,14 @@ def test_no_bootstrap_past_a_terminal_step(path):
     expected = batch["next", "reward"].squeeze(-1) + 0.98 * bootstrap * torch.tensor([0, 0, 1, 1])
     torch.testing.assert_close(target, expected.clamp(0.0, 1 / (1 - 0.98)))
     assert target[0] == 1.0 and target[1] == 0.0
+
+
+def test_state_dict_keys_are_those_of_checkpoints_made_before_the_reward_range():
+    """Runs resume from checkpoints written before the bounds followed the estimator: the
+    loss's state_dict must hold DDPGLoss's entries and the action bounds, nothing more."""
+    from torchrl.objectives import DDPGLoss, ValueEstimators
+
+    ac, loss = make_loss(reward_range=(0.0, 1.0))
+    plain = DDPGLoss(ac.actor, ac.critic, delay_actor=True, delay_value=True)
+    plain.make_value_estimator(ValueEstimators.TD0, gamma=0.98)
+    assert set(loss.state_dict()) == set(plain.state_dict()) | {"action_loc", "action_scale"}

@@ -105,6 +105,7 @@ def test_env_kwargs_reach_the_env(tmp_path):
         (["distance=crafted"], "distance='crafted' is not available for a gymnasium id"),
         (["task=FetchReach-v4", "distance=graph"], "distance='graph' is not available"),
         (["horizon=100"], "horizon=100 but the env ends its episodes after 300 steps"),
+        (["distance=graph"], "graph_spacing=0.025 puts 40,401 grid points on this maze"),
         (["goal_noise_dims=[2]"], "goal_noise_dims=[2] must index PointMaze_UMaze-v3's 2 goal"),
         (["task=FetchPush", "+env_kwargs.reward_type=dense"], "env_kwargs={'reward_type': 'dense'}"),
     ],
@@ -149,3 +150,13 @@ def test_graph_distance_follows_the_maze_walls(tmp_path):
     assert float(distances.goal_term(*ends)) > 4.0 > 2.0 == float(torch.dist(*ends))
     out = hgg.train(config("distance=graph", "graph_spacing=0.25", "cycles=1", f"out={tmp_path}"))
     assert len(rows(out / "progress.csv")) == 1
+
+
+def test_a_maze_that_ends_episodes_on_success_trains(tmp_path):
+    """continuing_task=False: episodes end early, padded in the buffer and the pool."""
+    out = hgg.train(
+        config("+env_kwargs.continuing_task=false", "goal_terminates=true", f"out={tmp_path}")
+    )
+    progress = rows(out / "progress.csv")
+    assert len(progress) == 2 and progress[-1]["loss_value"] != "nan"
+    assert int(progress[-1]["env_steps"]) <= 2 * 2 * 300

@@ -200,3 +200,28 @@ def test_a_collectors_trajs_per_batch_batches_go_in_as_they_are():
     lengths = check_stored_episodes(buffer)
     assert torch.equal(lengths, torch.cat(masks)) and bool((lengths < 20).any())
     check_relabelled_goals_stay_in_their_episode(buffer, lengths)
+
+
+def test_relabelled_goals_terminate_where_they_are_reached():
+    """An env that ends episodes on success flags terminated against its own goal: a
+    relabelled goal reached mid-episode would bootstrap, the env's goal reached at the end
+    would not (issue #42 review). With terminal_success_fn every sampled transition's flag
+    is its own goal's."""
+    from torchrl_hgg.envs.make import make_goal_env
+    from torchrl_hgg.replay import HERSampler, TrajectoryReplayBuffer
+    from torchrl_hgg.rewards import SuccessFromReward
+    from torchrl_hgg.testing import POINT_GOAL_ID, point_reward_fn
+
+    reward_fn = point_reward_fn()
+    success = SuccessFromReward(reward_fn)
+    env = make_goal_env(POINT_GOAL_ID, num_envs=4, seed=0, terminate_on_success=True)
+    buffer = TrajectoryReplayBuffer(
+        sampler=HERSampler(reward_fn, her_ratio=0.8, terminal_success_fn=success),
+        capacity=10,
+        batch_size=512,
+    )
+    buffer.extend(env.rollout(20, break_when_any_done=False))
+    batch = buffer.sample()
+    reached = success(batch["next", "achieved_goal"], batch["desired_goal"])
+    assert torch.equal(batch["next", "terminated"].squeeze(-1), reached)
+    assert bool(reached.any()) and not bool(reached.all())

@@ -222,6 +222,8 @@ class TrainingCycle:
             partial_steps=self.schedule is Schedule.EPISODE,
             needs_success=False,
             observation_key=observation_key,
+            # The cycle reads no achieved goal; its buffer's sampler names the env's.
+            achieved_goal_key=getattr(buffer.sampler, "achieved_goal_key", "achieved_goal"),
             desired_goal_key=desired_goal_key,
         )
         self.env = env

@@ -263,6 +263,11 @@ def check_goal_env(
             "success_info_key=...) or a GymWrapper info-dict reader), pass "
             "success_key=..., or pass success_fn=torchrl_hgg.rewards.SuccessFromReward(reward_fn)."
         )
+    # First: it starts a SerialEnv, whose sub-envs state the time limit.
+    try:
+        check_terminal_observations(env)
+    except ValueError as error:
+        problems.append(str(error))
     time_limit = env_time_limit(env)
     if horizon is not None and time_limit is not None and time_limit != horizon:
         problems.append(
@@ -272,10 +277,6 @@ def check_goal_env(
             f"{time_limit}, or change the env's limit (gymnasium max_episode_steps=..., "
             "StepCounter(max_steps=...))."
         )
-    try:
-        check_terminal_observations(env)
-    except ValueError as error:
-        problems.append(str(error))
     if partial_steps and not supports_partial_steps(env):
         problems.append(
             "schedule='episode' needs an env that honours TorchRL's partial steps (a '_step' "

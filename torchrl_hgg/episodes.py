@@ -216,6 +216,28 @@ class EpisodeAssembler:
         self.mask_key = unravel_key(mask_key)
         self._pending: dict = {}
 
+    def _check_finished(self, episodes: TensorDictBase) -> None:
+        """Padded episodes must each end: with done at their last valid step, or full length.
+
+        A ``split_trajs`` collector batch pads the pieces of episodes it cut at
+        the batch's edge; taken as whole, each piece would be an episode.
+        """
+        done = episodes.get(self.done_key, None)
+        if done is None:
+            return
+        lengths = _mask_lengths(episodes.get(self.mask_key), self.mask_key)
+        done = done.reshape(*episodes.batch_size, -1).any(-1)
+        ended = done[torch.arange(len(lengths), device=done.device), lengths - 1]
+        unfinished = ~ended & (lengths < episodes.shape[1])
+        if bool(unfinished.any()):
+            row = int(unfinished.nonzero()[0, 0])
+            raise ValueError(
+                f"padded episode {row} ends after {int(lengths[row])} of {episodes.shape[1]} "
+                f"steps without {self.done_key}: it is a piece of an episode (a split_trajs "
+                "collector batch cuts episodes at its edge). Collect whole trajectories "
+                "(Collector(..., trajs_per_batch=...)) or pass unsplit [B, frames] batches."
+            )
+
     def __call__(self, data: TensorDictBase) -> TensorDictBase | None:
         """Whole episodes ``[E, T]`` completed by ``data``, or ``None`` if it completes none."""
         if not isinstance(data, TensorDictBase):
@@ -226,7 +248,9 @@ class EpisodeAssembler:
                 f"{tuple(data.batch_size)}."
             )
         if data.get(self.mask_key, None) is not None:
-            return data if data.batch_dims == 2 else data.unsqueeze(0)
+            episodes = data if data.batch_dims == 2 else data.unsqueeze(0)
+            self._check_finished(episodes)
+            return episodes
         done = data.get(self.done_key, None)
         if done is None:
             return data if data.batch_dims == 2 else data.unsqueeze(0)

@@ -181,7 +181,9 @@ class HERDDPGLoss(DDPGLoss):
             loss_function=loss_function,
         )
         self.make_value_estimator(ValueEstimators.TD0, gamma=gamma)
-        self._constructed_estimator = self.value_estimator
+        # A plain reference, not a registered submodule: the loss's state_dict (and so
+        # every checkpoint) keeps the keys it had.
+        object.__setattr__(self, "_constructed_estimator", self.value_estimator)
         self.gamma = gamma
         self.action_l2 = float(action_l2)
         self.clip_return = bool(clip_return)

@@ -126,6 +126,14 @@ class HERSampler(Sampler):
             it are taken as whole episodes. Defaults to ``("next", "done")``.
         mask_key (NestedKey, optional): the valid steps of episodes padded to
             ``T``. Defaults to ``("collector", "mask")``, TorchRL's.
+        terminal_success_fn (callable, optional): for envs that end an episode
+            when its goal is reached (PointMaze with ``continuing_task=False``):
+            ``success_fn(achieved_goal, desired_goal)``, from which every sampled
+            transition's ``terminated_key`` is recomputed against its own
+            (relabelled) goal, so that no target bootstraps past a goal it
+            reached and every other one does. Defaults to ``None``: the stored
+            flags, which name the env's own goal.
+        terminated_key (NestedKey, optional): Defaults to ``("next", "terminated")``.
 
     Examples:
         >>> import torch
@@ -164,9 +172,17 @@ class HERSampler(Sampler):
         reward_key: NestedKey = ("next", "reward"),
         done_key: NestedKey = ("next", "done"),
         mask_key: NestedKey = MASK_KEY,
+        terminal_success_fn: Callable | None = None,
+        terminated_key: NestedKey = ("next", "terminated"),
     ):
         if not callable(reward_fn):
             raise ValueError(f"reward_fn must be callable, got {reward_fn!r}.")
+        if terminal_success_fn is not None and not callable(terminal_success_fn):
+            raise ValueError(
+                f"terminal_success_fn must be callable or None, got {terminal_success_fn!r}."
+            )
+        self.terminal_success_fn = terminal_success_fn
+        self.terminated_key = unravel_key(terminated_key)
         self.reward_fn = reward_fn
         self.her_ratio = check_unit("her_ratio", her_ratio)
         self.strategy = HERStrategy.parse(strategy, "strategy")
@@ -374,11 +390,15 @@ class HERSampler(Sampler):
         goal = torch.where(relabel.unsqueeze(-1), future, goal)
         reward = self.reward_fn(next_achieved[trajectory, step], goal)
         reward = reward.reshape(step.shape + reward_shape)
-        return {
+        info = {
             self.desired_goal_key: goal,
             self.next_desired_goal_key: goal,
             self.reward_key: reward,
         }
+        if self.terminal_success_fn is not None:
+            reached = self.terminal_success_fn(next_achieved[trajectory, step], goal)
+            info[self.terminated_key] = reached.reshape(step.shape + reward_shape).bool()
+        return info
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[tuple[torch.Tensor, ...], dict]:
         check_positive_int("batch_size", batch_size)

@@ -111,10 +111,19 @@ def sparse_reward_values(reward_fn: RewardFn, goal: torch.Tensor) -> tuple[float
         return float(reward[0]) + 0.0
 
     success = value(goal)
-    for away in (goal + 1e3, -goal):
+    # Each probe pair lies on one side of the threshold: a sparse reward is flat there,
+    # a dense one (a negative distance) is not.
+    for away, farther in ((goal + 1e3, goal + 2e3), (-goal, -2 * goal)):
         failure = value(away)
-        if failure != success:
-            return success, failure
+        if failure == success:
+            continue
+        if value(farther) != failure:
+            raise ValueError(
+                f"reward_fn is not a sparse goal reward: it gives {failure} and "
+                f"{value(farther)} at two achieved goals that both miss the goal (a dense "
+                "reward?). HER and HGG need the sparse one (gymnasium's reward_type='sparse')."
+            )
+        return success, failure
     raise ValueError(
         f"reward_fn gives {success} at the goal, 10^3 away from it and at its negation: a "
         "sparse goal reward must differ between success and failure."

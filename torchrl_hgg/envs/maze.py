@@ -11,6 +11,8 @@ does around the paper's obstacle).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from torchrl_hgg.distances import GridGeodesicDistance
@@ -18,6 +20,10 @@ from torchrl_hgg.distances import GridGeodesicDistance
 # PointMaze's ball has radius 0.1 in a maze of cells of size 1: the distance keeps
 # goals that far from the walls, scaled with the maze's cell size.
 WALL_MARGIN_PER_CELL = 0.1
+# All-pairs shortest paths over the grid take seconds up to about this many points (free
+# or not; measured: PointMaze_UMaze at 0.1, 2,601 points, 3.4 s; PointMaze_Medium at 0.1,
+# 6,561 points, 67 s).
+MAX_GRID_POINTS = 4_000
 
 
 def maze_of(env):
@@ -59,6 +65,19 @@ def maze_layout(maze) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return -centre, centre.clone(), walls
 
 
+def check_maze_spacing(maze, spacing: float) -> None:
+    """Refuses a grid too fine for all-pairs shortest paths (their table grows with its square)."""
+    low, high, _ = maze_layout(maze)
+    points = int(((high - low) / spacing + 1).prod())
+    if points > MAX_GRID_POINTS:
+        # The grid is (extent / spacing + 1) points per axis.
+        least = float((high - low).max()) / (MAX_GRID_POINTS ** (1 / len(low)) - 1)
+        raise ValueError(
+            f"graph_spacing={spacing} puts {points:,} grid points on this maze (at most "
+            f"{MAX_GRID_POINTS:,}): use a spacing of at least {math.ceil(least * 100) / 100:g}."
+        )
+
+
 def maze_distance(env, *, spacing: float, stencil: int = 1) -> GridGeodesicDistance:
     """The shortest-path distance between ``(x, y)`` goals around the maze's walls.
 
@@ -80,14 +99,9 @@ def maze_distance(env, *, spacing: float, stencil: int = 1) -> GridGeodesicDista
             "(a gymnasium-robotics PointMaze / AntMaze env has one): the graph distance "
             "follows its walls."
         )
+    check_maze_spacing(maze, spacing)
     low, high, walls = maze_layout(maze)
     size = float(maze.maze_size_scaling)
-    points = int(((high - low) / spacing + 1).prod())
-    if points > 40_000:
-        raise ValueError(
-            f"spacing={spacing} puts {points:,} grid points on this maze; all-pairs shortest "
-            f"paths grow with their square: use a spacing of at least {size / 10:g}."
-        )
     return GridGeodesicDistance(
         low, high, walls, spacing=spacing, inflation=WALL_MARGIN_PER_CELL * size, stencil=stencil
     )

@@ -173,7 +173,8 @@ class TaskSpec:
     """Everything the package needs to know about one (task, distribution) pair.
 
     Args:
-        task (str): one of :data:`TASKS`.
+        task (str): one of :data:`TASKS`, or another gymnasium id whose
+            facts the recipe read off the env (``recipes/tasks.py``).
         distribution (str): one of :data:`DISTRIBUTIONS`.
         entry_point (str): the env class, ``"module:Class"``.
         kwargs (dict): its constructor arguments (regions, wall, rotation rule).
@@ -227,7 +228,10 @@ class TaskSpec:
 
     @property
     def env_id(self) -> str:
-        """The gymnasium id, ``torchrl_hgg/<task>-<distribution>-v0``."""
+        """The gymnasium id: ``torchrl_hgg/<task>-<distribution>-v0`` for the paper's tasks,
+        ``task`` itself for a spec of another gymnasium id (the recipe's ``task=FetchPush-v4``)."""
+        if self.task not in TASKS:
+            return self.task
         return f"torchrl_hgg/{self.task}-{self.distribution}-v0"
 
 
