@@ -183,6 +183,11 @@ LANES = {
                "checkpoint_every=1")),
         Sweep(42, "results/pointmaze_umaze_far", ("hgg", "her"), (0, 1, 2),
               ("task=PointMaze_UMaze-v3", UMAZE_FAR, *MAZE)),
+        # HGG with the maze's own geodesic: about 15 s more per matching at a full pool
+        # (benchmarks/maze_distance.json, extrapolated from pools of 4 and 16).
+        Sweep(42, "results/pointmaze_umaze_far", ("hgg",), (0, 1, 2),
+              ("task=PointMaze_UMaze-v3", UMAZE_FAR, "graph_spacing=0.1", *MAZE),
+              ("distance=graph",)),
         Sweep(42, "results/pointmaze_medium_far", ("hgg", "her"), (0, 1, 2),
               ("task=PointMaze_Medium-v3", MEDIUM_FAR, *MAZE), spans_sessions=True),
     ),
