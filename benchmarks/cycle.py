@@ -17,9 +17,8 @@ from the inside by its phase timers:
 Configurations: ``schedule=cycle`` (the K episodes rolled out together, then
 the updates) and ``schedule=episode`` (the authors': one reset of all K, then
 each episode followed by its updates), each for HGG+EBP and HER, with the
-recipe's default update path (``manual``), and HGG+EBP with the
-``loss_module`` path (``schedule=cycle``) and the ``fused`` one
-(``schedule=episode``).
+recipe's default update path (``fused``), and HGG+EBP with the
+``loss_module`` path (``schedule=cycle``).
 The configurations run in turn for each cycle index, so that a load that
 changes during the run affects all of them alike.
 
@@ -68,9 +67,6 @@ CONFIGS = {
     "her episode": dict(method="her", prioritization="none", schedule="episode"),
     "hgg+ebp cycle loss_module": dict(
         method="hgg", prioritization="energy", schedule="cycle", update_implementation="loss_module"
-    ),
-    "hgg+ebp episode fused": dict(
-        method="hgg", prioritization="energy", schedule="episode", update_implementation="fused"
     ),
 }
 PHASES = (
@@ -163,14 +159,10 @@ def main():
         "her episode / cycle": figures["her episode"]["total"] / figures["her cycle"]["total"],
         "rollout hgg+ebp episode / cycle": figures["hgg+ebp episode"]["rollout"]
         / figures["hgg+ebp cycle"]["rollout"],
-        "updates loss_module / manual": figures["hgg+ebp cycle loss_module"]["updates"]
+        "updates loss_module / fused": figures["hgg+ebp cycle loss_module"]["updates"]
         / figures["hgg+ebp cycle"]["updates"],
-        "cycle loss_module / manual": figures["hgg+ebp cycle loss_module"]["total"]
+        "cycle loss_module / fused": figures["hgg+ebp cycle loss_module"]["total"]
         / figures["hgg+ebp cycle"]["total"],
-        "updates fused / manual (episode)": figures["hgg+ebp episode fused"]["updates"]
-        / figures["hgg+ebp episode"]["updates"],
-        "cycle fused / manual (episode)": figures["hgg+ebp episode fused"]["total"]
-        / figures["hgg+ebp episode"]["total"],
     }
     for name, ratio in ratios.items():
         print(f"  {name}: {ratio:.2f}x")

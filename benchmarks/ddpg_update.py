@@ -1,4 +1,4 @@
-"""One DDPG + HER update: the loss-module, fused and manual paths, and a matmul floor.
+"""One DDPG + HER update: the loss-module and fused paths, and a matmul floor.
 
 Fetch sizes (observation 25, goal 3, action 4), actor and critic 3x256, a
 minibatch of 256. Both updaters start from the same parameters and update on
@@ -214,18 +214,17 @@ def main():
     flops, shapes_ms, dense_ms = matmul_floor(update_matmuls())
     adam_loop = adam_ms(make_updater("loss_module"), batch)
     adam_fused = adam_ms(make_updater("fused"), batch)
-    ref, fused, manual = one["loss_module"], one["fused"], one["manual"]
+    ref, fused = one["loss_module"], one["fused"]
     print(
         f"DDPG update, batch {BATCH}, 3x256, Fetch sizes (median of {BLOCKS} blocks of {PER_BLOCK}):"
     )
     print(
-        f"  1 thread : loss_module {ref:7.3f} ms   fused {fused:7.3f} ms   manual {manual:7.3f} ms"
-        f"   speed-up fused {ref / fused:.2f}x, manual over fused {fused / manual:.2f}x"
+        f"  1 thread : loss_module {ref:7.3f} ms   fused {fused:7.3f} ms"
+        f"   speed-up fused {ref / fused:.2f}x"
     )
     print(
         f"  2 threads: loss_module {two['loss_module']:7.3f} ms   fused {two['fused']:7.3f} ms"
-        f"   manual {two['manual']:7.3f} ms   (2 threads / 1 thread: fused "
-        f"{two['fused'] / fused:.2f}, manual {two['manual'] / manual:.2f})"
+        f"   (2 threads / 1 thread: fused {two['fused'] / fused:.2f})"
     )
     print(f"  FLOPs per update {flops / 1e6:.1f} M:")
     print(
@@ -236,8 +235,7 @@ def main():
     )
     print(
         f"    fused / matmuls alone {fused / shapes_ms:.2f}, loss_module / matmuls "
-        f"{ref / shapes_ms:.2f}, manual / matmuls {manual / shapes_ms:.2f}; manual / dense "
-        f"matmul {manual / dense_ms:.2f}"
+        f"{ref / shapes_ms:.2f}; fused / dense matmul {fused / dense_ms:.2f}"
     )
     print(
         f"  Adam steps of actor + critic: per-tensor loop {adam_loop:.3f} ms, fused {adam_fused:.3f} ms"
@@ -255,11 +253,6 @@ def main():
         "loss_module_ms": round(ref, 3),
         "fused_ms": round(fused, 3),
         "speedup_fused": round(ref / fused, 2),
-        "manual_ms": round(manual, 3),
-        "speedup_manual_over_fused": round(fused / manual, 3),
-        "manual_2_threads_ms": round(two["manual"], 3),
-        "manual_over_update_matmuls": round(manual / shapes_ms, 2),
-        "manual_over_dense_matmul": round(manual / dense_ms, 2),
         "loss_module_2_threads_ms": round(two["loss_module"], 3),
         "fused_2_threads_ms": round(two["fused"], 3),
         "fused_2_over_1_threads": round(two["fused"] / fused, 2),

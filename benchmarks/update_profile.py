@@ -1,7 +1,7 @@
 """Where one DDPG + HER update goes, operator by operator (``torch.profiler``).
 
 The update of ``ddpg_update`` (batch 256, Fetch sizes, actor and critic
-3x256) on the ``manual`` path (the recipe's default), one thread: after a
+3x256) on the ``fused`` path (the recipe's default), one thread: after a
 warm-up, ``--updates`` updates run under the profiler, and each operator's own
 CPU time (``self_cpu_time_total``) is divided by the number of updates. The
 matrix products (``addmm``, ``mm``) are the update's floor; what else is
@@ -32,7 +32,7 @@ def main():
     parser.add_argument("--updates", type=int, default=50)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    updater = make_updater("manual")
+    updater = make_updater("fused")
     batch = fetch_batch(torch.Generator().manual_seed(0))
     for _ in range(20):
         updater.update(batch)
@@ -46,7 +46,7 @@ def main():
     total = sum(per_update.values())
     matmul = sum(per_update.get(key, 0.0) for key in MATMULS)
     ranked = sorted(per_update, key=per_update.get, reverse=True)
-    print(f"One manual update, per update over {args.updates} profiled updates (1 thread):")
+    print(f"One fused update, per update over {args.updates} profiled updates (1 thread):")
     print(f"  {'operator':32s} {'ms':>7s} {'share':>7s} {'calls':>6s}")
     for key in ranked[:SHOWN]:
         share = 100 * per_update[key] / total
@@ -58,7 +58,7 @@ def main():
             "update_profile": {
                 "updates": args.updates,
                 "threads": 1,
-                "implementation": "manual",
+                "implementation": "fused",
                 "aten_ms_per_update": round(total, 3),
                 "matmul_ms_per_update": round(matmul, 3),
                 "top_ms_per_update": {key: round(per_update[key], 4) for key in ranked[:SHOWN]},

@@ -51,6 +51,7 @@ from torchrl_hgg.envs.maze import check_maze_spacing, maze_of
 from torchrl_hgg.envs.tasks import task_spec
 from torchrl_hgg.episodes import episode_lengths
 from torchrl_hgg.matching import task_set_distance
+from torchrl_hgg.optimizer_step import RETIRED_UPDATE_IMPLEMENTATIONS
 from torchrl_hgg.oracle import OracleEstimator
 
 # recipes/ is not an installed package: importing it needs the repository root on the path.
@@ -166,9 +167,10 @@ class Config:
     critic_lr: float = 1e-3  # Adam
     action_l2: float = 1.0  # penalty on the mean squared (pre-scale) action
     # How an update is computed (torchrl_hgg.optimizer_step.UpdateImplementation):
-    # manual (the backward written out) and fused give the same updates bit for bit,
-    # manual faster; loss_module (TorchRL's loss path) differs in Adam's rounding.
-    update_implementation: str = "manual"
+    # fused (direct network calls, Adam's fused kernel), or loss_module (TorchRL's loss
+    # path), which differs in Adam's rounding. "manual", which older configs hold, runs
+    # as fused: its updates were fused's bit for bit.
+    update_implementation: str = "fused"
 
     # --- network and exploration ---
     hidden_size: int = 256  # units per hidden layer of actor and critic (ReLU)
@@ -313,7 +315,10 @@ def check_config(cfg: Config) -> None:
     choice("her_strategy", HER_STRATEGIES)
     choice("normalizer_data", [m.value for m in NormalizerData])
     choice("schedule", [m.value for m in Schedule])
-    choice("update_implementation", [m.value for m in UpdateImplementation])
+    choice(
+        "update_implementation",
+        [*(m.value for m in UpdateImplementation), *RETIRED_UPDATE_IMPLEMENTATIONS],
+    )
     choice("logger", LOGGERS)
     choice("distance", DISTANCES)
     choice("distance_placement", DISTANCE_PLACEMENTS)

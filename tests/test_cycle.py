@@ -271,7 +271,9 @@ def test_a_horizon_other_than_the_time_limit_is_refused_up_front(schedule):
         sampler=HERSampler(point_reward_fn()), capacity=100, batch_size=8
     )
     for horizon in (10, 30):
-        with pytest.raises(ValueError, match=f"horizon={horizon} but the env ends its episodes after 20"):
+        with pytest.raises(
+            ValueError, match=f"horizon={horizon} but the env ends its episodes after 20"
+        ):
             TrainingCycle(
                 env,
                 VersionedPolicy(step),

@@ -1,5 +1,5 @@
-"""Library pieces on a device other than the CPU (issue #42: the manual update path built a
-CPU tensor inside the update and crashed on its first update with device=cuda).
+"""Library pieces on a device other than the CPU (issue #42: the recipe's update path of the
+time built a CPU tensor inside the update and crashed on its first update with device=cuda).
 
 PyTorch's ``meta`` device has shapes and dtypes but no data: any CPU tensor mixed into
 a computation on it raises, as it would on a GPU, so these tests find device mix-ups on
@@ -37,7 +37,7 @@ def transitions(batch_size=8):
     )
 
 
-@pytest.mark.parametrize("path", ["forward", "losses_and_grads", "manual_losses_and_grads"])
+@pytest.mark.parametrize("path", ["forward", "losses_and_grads"])
 @pytest.mark.parametrize("reward_range", [(-1.0, 0.0), (0.0, 1.0)])
 def test_every_loss_path_stays_on_the_networks_device(path, reward_range):
     nets = make_actor_critic(3, 2, 2, hidden_sizes=(8,), device=META)

@@ -24,7 +24,9 @@ def test_a_raw_pointmaze_env_is_refused_with_every_problem_at_once():
         check_goal_env(env, maze_reward_fn, horizon=300)
     problems = caught.value.problems
     assert len(problems) == 4, problems
-    for key, problem in zip(("observation", "achieved_goal", "desired_goal"), problems, strict=False):
+    for key, problem in zip(
+        ("observation", "achieved_goal", "desired_goal"), problems, strict=False
+    ):
         assert f"'{key}' is torch.float64" in problem and "DoubleToFloat" in problem
     assert "no success signal" in problems[3] and "success_fn" in problems[3]
 
@@ -40,8 +42,13 @@ def test_a_float32_pointmaze_env_passes_and_reports_its_zero_one_reward():
 def test_a_serial_fetch_env_with_partial_steps_passes():
     env = SerialEnv(2, lambda: TransformedEnv(GymEnv("FetchReach-v4"), DoubleToFloat()))
     env.reset()  # started: the checker reads the sub-envs' time limit
-    facts = check_goal_env(env, lambda ag, g: -((ag - g).norm(dim=-1) > 0.05).float(),
-                           horizon=50, partial_steps=True, success_fn=lambda ag, g: ag == g)
+    facts = check_goal_env(
+        env,
+        lambda ag, g: -((ag - g).norm(dim=-1) > 0.05).float(),
+        horizon=50,
+        partial_steps=True,
+        success_fn=lambda ag, g: ag == g,
+    )
     assert facts.batch_size == torch.Size([2]) and facts.time_limit == 50
     assert facts.reward_range == RewardRange(-1.0, 0.0)
 

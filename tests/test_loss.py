@@ -116,36 +116,6 @@ def test_losses_and_grads_equal_forward_and_backward(clip_return):
     assert_same_grads(ac, ref_ac)
 
 
-@pytest.mark.parametrize("rows", [32, 24])
-@pytest.mark.parametrize("clip_return", [True, False])
-def test_manual_losses_and_grads_equal_losses_and_grads_bitwise(clip_return, rows):
-    # Bounds that are not centred, terminal rows, rewards past both return bounds, and
-    # a batch size that is not a power of two (1 / B rounds).
-    ac, loss = make_loss(action_l2=0.5, clip_return=clip_return)
-    ref_ac, ref_loss = make_loss(action_l2=0.5, clip_return=clip_return)
-    move_away_from_targets(ac, ref_ac)
-    for normalizer in (ac.obs_normalizer, ref_ac.obs_normalizer):
-        normalizer.update(2 + torch.arange(150.0).reshape(50, 3).sin())
-    batch = varied_batch(3)[:rows]
-    expected = ref_loss.losses_and_grads(batch.clone())
-    got = loss.manual_losses_and_grads(batch.clone())
-    assert set(got.keys()) == set(expected.keys())
-    for key in expected.keys():
-        assert torch.equal(got[key], expected[key]), key
-    assert_same_grads(ac, ref_ac)
-
-
-def test_manual_gradients_refuse_other_networks_and_losses():
-    ac, _ = make_loss()
-    with pytest.raises(ValueError, match="loss_function='l2', got 'smooth_l1'"):
-        HERDDPGLoss(ac.actor, ac.critic, loss_function="smooth_l1").manual_losses_and_grads(
-            varied_batch(0)
-        )
-    ac.critic.module.mlp[1] = torch.nn.Tanh()
-    with pytest.raises(ValueError, match="Linear layers with a ReLU between each two"):
-        HERDDPGLoss(ac.actor, ac.critic).manual_losses_and_grads(varied_batch(0))
-
-
 def test_direct_networks_hold_the_target_tensors():
     ac, loss = make_loss()
     nets = loss.direct_networks()
@@ -186,7 +156,7 @@ def test_bad_hyperparameters_raise(kwargs, match):
         HERDDPGLoss(ac.actor, ac.critic, **kwargs)
 
 
-@pytest.mark.parametrize("path", ["forward", "losses_and_grads", "manual_losses_and_grads"])
+@pytest.mark.parametrize("path", ["forward", "losses_and_grads"])
 def test_targets_are_clipped_to_the_returns_of_a_zero_one_reward(path):
     """A {0, 1} reward (gymnasium-robotics' mazes) has returns in [0, 1 / (1 - gamma)]:
     clipping to the {-1, 0} range [-50, 0] would zero every target (issue #42)."""
@@ -195,7 +165,7 @@ def test_targets_are_clipped_to_the_returns_of_a_zero_one_reward(path):
     batch = make_batch(4, reward=reward)
     target = getattr(loss, path)(batch.clone())["target_value"]
     with torch.no_grad():
-        raw = (reward + 0.98 * ac.critic(ac.actor(batch["next"].clone()))["state_action_value"])
+        raw = reward + 0.98 * ac.critic(ac.actor(batch["next"].clone()))["state_action_value"]
     assert loss.return_bounds == (0.0, 1 / (1 - 0.98))
     assert target[0] == pytest.approx(50.0) and target[1] == 0.0
     torch.testing.assert_close(target, raw.squeeze(-1).clamp(0.0, 1 / (1 - 0.98)))
@@ -210,8 +180,8 @@ def test_return_bounds_follow_the_value_estimators_gamma():
     assert bool(target.ge(-2.0).all())
 
 
-@pytest.mark.parametrize("path", ["losses_and_grads", "manual_losses_and_grads"])
-def test_direct_paths_refuse_loss_settings_they_do_not_compute(path):
+def test_direct_path_refuses_loss_settings_it_does_not_compute():
+    path = "losses_and_grads"
     from torchrl.objectives import ValueEstimators
 
     _, loss = make_loss()
@@ -231,7 +201,7 @@ def test_reward_range_is_validated():
         make_loss(reward_range=(1.0, 0.0))
 
 
-@pytest.mark.parametrize("path", ["forward", "losses_and_grads", "manual_losses_and_grads"])
+@pytest.mark.parametrize("path", ["forward", "losses_and_grads"])
 def test_no_bootstrap_past_a_terminal_step(path):
     """An episode that ends early (terminated, e.g. a maze reached with continuing_task=False)
     has no value after its last step: the target is its reward; a truncated end (the

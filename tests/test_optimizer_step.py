@@ -58,7 +58,7 @@ def test_update_steps_networks_and_polyak_targets(implementation):
         ({"actor_lr": 0.0}, "actor_lr"),
         ({"critic_lr": -1}, "critic_lr"),
         ({"polyak": 1.0}, "polyak"),
-        ({"implementation": "compiled"}, "'compiled'.*'loss_module', 'fused', 'manual'"),
+        ({"implementation": "compiled"}, "'compiled'.*'loss_module', 'fused'\\."),
     ],
 )
 def test_bad_hyperparameters_raise(kwargs, match):
@@ -108,29 +108,12 @@ def test_fused_update_equals_loss_module_update():
     assert not torch.equal(got[key], make_loss()[1].state_dict()[key])
 
 
-def test_manual_update_equals_fused_update_bitwise():
-    _, ref_loss, fused = make_step("fused", action_l2=0.5)
-    _, loss, manual = make_step("manual", action_l2=0.5)
-    for step in range(8):
-        batch = varied_batch(step)
-        expected, got = fused.update(batch.clone()), manual.update(batch.clone())
-        for key in expected.keys():
-            assert torch.equal(got[key], expected[key]), (step, key)
-        if step % 3 == 2:
-            fused.update_target()
-            manual.update_target()
-        if step == 4:
-            data = TensorDict(observation=2 + torch.randn(50, 3), desired_goal=torch.randn(50, 2))
-            fused.update_normalizers(data)
-            manual.update_normalizers(data)
-    expected, got = ref_loss.state_dict(), loss.state_dict()
-    for key, value in expected.items():
-        assert torch.equal(got[key], value), key
-    for name in ("actor_optimizer", "critic_optimizer"):
-        saved, mine = fused.state_dict()[name]["state"], manual.state_dict()[name]["state"]
-        for index, moments in saved.items():
-            for moment, value in moments.items():
-                assert torch.equal(mine[index][moment], value), (name, index, moment)
+def test_retired_manual_implementation_runs_the_fused_update():
+    """Committed configs record update_implementation=manual, a hand-written backward with
+    the fused path's updates bit for bit, removed in issue #42: they must still run."""
+    _, _, step = make_step("manual")
+    assert step.implementation is UpdateImplementation.FUSED
+    assert step.actor_optimizer.param_groups[0]["fused"]
 
 
 def test_fused_update_reads_loaded_state():

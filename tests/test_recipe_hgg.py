@@ -16,6 +16,7 @@ from recipes.progress import PROGRESS_FIELDS
 from torchrl_hgg.cycle import TrainingCycle
 
 RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+ROOT = RECIPES.parent
 
 TINY = [
     "task=FetchPush",
@@ -140,20 +141,23 @@ def test_background_evaluation_gives_the_same_run(tmp_path):
     assert saved[0]["components"]["eval_env"] == saved[1]["components"]["eval_env"]
 
 
-def test_manual_and_fused_updates_give_the_same_run(tmp_path):
-    common = ("cycles=3", "plots=false", "method=hgg")
-    fused = hgg.train(config(*common, "update_implementation=fused", f"out={tmp_path / 'a'}"))
-    manual = hgg.train(config(*common, "update_implementation=manual", f"out={tmp_path / 'b'}"))
-    a, b = rows(fused / "progress.csv"), rows(manual / "progress.csv")
-    assert len({r["loss_value"] for r in a}) == 3  # the runs train: the losses move
-    for key in PROGRESS_FIELDS:
-        if key not in ("cycle_time_s", "time_s"):
-            assert [r[key] for r in a] == [r[key] for r in b], key
-    nets = [
-        torch.load(run / "checkpoint.pt", weights_only=True)["components"]["loss_module"]
-        for run in (fused, manual)
-    ]
-    assert all(torch.equal(nets[0][key], nets[1][key]) for key in nets[0])
+def test_committed_configs_of_the_retired_manual_update_run_the_fused_update():
+    """Over a hundred committed configs say update_implementation=manual, a hand-written
+    backward with the fused updates bit for bit, removed in issue #42 (tests/test_invariance.py
+    holds references made with it): the recipe must still accept them, and run fused."""
+    committed = yaml.safe_load(
+        (ROOT / "results/ablation_K/hgg+ebp-episodes-100-s0/config.yaml").read_text()
+    )
+    assert committed["update_implementation"] == "manual"
+    cfg = config("update_implementation=manual")
+    hgg.check_config(cfg)
+    train_env, eval_env = make_envs(cfg)
+    try:
+        step = make_agent(cfg, train_env)[2]
+    finally:
+        train_env.close()
+        eval_env.close()
+    assert step.implementation == "fused" and step.actor_optimizer.param_groups[0]["fused"]
 
 
 def test_a_checkpoint_with_a_pending_evaluation_resumes_to_the_same_run(tmp_path, monkeypatch):
@@ -453,7 +457,10 @@ def _one_error_line(capsys) -> str:
     ("arguments", "message"),
     [
         (["eval_episodes=0"], "hgg.py: error: eval_episodes must be >= 1, got 0."),
-        (["task=FetchPsh"], "hgg.py: error: Unknown task 'FetchPsh': neither one of the paper's tasks (FetchPush,"),
+        (
+            ["task=FetchPsh"],
+            "hgg.py: error: Unknown task 'FetchPsh': neither one of the paper's tasks (FetchPush,",
+        ),
         (["+devices=cuda"], "hgg.py: error: Unknown key(s) devices"),
     ],
 )

@@ -99,7 +99,10 @@ def test_env_kwargs_reach_the_env(tmp_path):
 @pytest.mark.parametrize(
     ("arguments", "message"),
     [
-        (["task=PointMaze_UMaz-v3"], "Unknown task 'PointMaze_UMaz-v3': neither one of the paper's"),
+        (
+            ["task=PointMaze_UMaz-v3"],
+            "Unknown task 'PointMaze_UMaz-v3': neither one of the paper's",
+        ),
         (["distribution=interval"], "distribution='interval' cannot apply"),
         (["method=curriculum"], "method='curriculum' is not available for a gymnasium id"),
         (["distance=crafted"], "distance='crafted' is not available for a gymnasium id"),
@@ -107,7 +110,10 @@ def test_env_kwargs_reach_the_env(tmp_path):
         (["horizon=100"], "horizon=100 but the env ends its episodes after 300 steps"),
         (["distance=graph"], "graph_spacing=0.025 puts 40,401 grid points on this maze"),
         (["goal_noise_dims=[2]"], "goal_noise_dims=[2] must index PointMaze_UMaze-v3's 2 goal"),
-        (["task=FetchPush", "+env_kwargs.reward_type=dense"], "env_kwargs={'reward_type': 'dense'}"),
+        (
+            ["task=FetchPush", "+env_kwargs.reward_type=dense"],
+            "env_kwargs={'reward_type': 'dense'}",
+        ),
     ],
 )
 def test_what_the_recipe_cannot_run_is_one_line(tmp_path, capsys, arguments, message):

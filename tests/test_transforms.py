@@ -433,7 +433,9 @@ def test_a_reward_function_of_the_wrong_shape_is_named():
         HGGTransform(TargetGoals(), lambda achieved, goal: torch.zeros(3)),
     )
     # The contract check at the first reset names it, before any step.
-    with pytest.raises(ValueError, match=r"reward_fn\(achieved_goal, desired_goal\) is not a vectorised"):
+    with pytest.raises(
+        ValueError, match=r"reward_fn\(achieved_goal, desired_goal\) is not a vectorised"
+    ):
         env.rollout(2)
 
 

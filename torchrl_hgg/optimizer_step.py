@@ -33,25 +33,32 @@ class UpdateImplementation(Choice):
     a difference of order ``1e-7`` per step, which a long run amplifies as it
     would any rounding change (another thread count or BLAS build).
 
-    ``"manual"``: :meth:`HERDDPGLoss.manual_losses_and_grads
-    <torchrl_hgg.loss.HERDDPGLoss.manual_losses_and_grads>` (the same losses
-    and gradients as ``"fused"``, bit for bit, from the backward written out:
-    the inputs normalised once, the critic's two passes as one, no autograd
-    graph) and Adam's fused kernel: updates identical to ``"fused"``. Only for
-    the networks of :func:`~torchrl_hgg.networks.make_actor_critic`.
+    ``"manual"``, the recipe's default before issue #42 (a backward written
+    out by hand, whose updates were ``"fused"``'s bit for bit and 1.02 times
+    faster per cycle), is read as ``"fused"``, so that the configs that name
+    it run as before.
 
     Examples:
         >>> UpdateImplementation("fused")
         <UpdateImplementation.FUSED: 'fused'>
+        >>> UpdateImplementation("manual")
+        <UpdateImplementation.FUSED: 'fused'>
         >>> UpdateImplementation.parse("compiled", "implementation")
         Traceback (most recent call last):
         ...
-        ValueError: Unknown implementation 'compiled'; allowed: 'loss_module', 'fused', 'manual'.
+        ValueError: Unknown implementation 'compiled'; allowed: 'loss_module', 'fused'.
     """
 
     LOSS_MODULE = "loss_module"
     FUSED = "fused"
-    MANUAL = "manual"
+
+    @classmethod
+    def _missing_(cls, value):
+        return cls.FUSED if value in RETIRED_UPDATE_IMPLEMENTATIONS else None
+
+
+# Values that committed configs hold and that now select another member.
+RETIRED_UPDATE_IMPLEMENTATIONS = ("manual",)
 
 
 class DDPGOptimizerStep:
@@ -157,8 +164,6 @@ class DDPGOptimizerStep:
                 )
             # Built now, so that networks the direct calls cannot serve fail here.
             loss_module.direct_networks()
-            if self.implementation is UpdateImplementation.MANUAL:
-                loss_module._manual_calls()
 
     def update_normalizers(self, transitions: TensorDictBase) -> None:
         """Adds the observations and (relabelled) goals of ``transitions`` to the statistics."""
@@ -174,9 +179,7 @@ class DDPGOptimizerStep:
         """
         self.actor_optimizer.zero_grad(set_to_none=True)
         self.critic_optimizer.zero_grad(set_to_none=True)
-        if self.implementation is UpdateImplementation.MANUAL:
-            losses = self.loss_module.manual_losses_and_grads(batch)
-        elif self.implementation is UpdateImplementation.FUSED:
+        if self.implementation is UpdateImplementation.FUSED:
             losses = self.loss_module.losses_and_grads(batch)
         else:
             losses = self.loss_module(batch)

@@ -1,0 +1,86 @@
+action_l2: 1.0
+actor_lr: 0.001
+background_eval: false
+batch_size: 256
+buffer_size: 10000
+checkpoint_every: 1
+critic_lr: 0.001
+curriculum_alpha: 0.1
+curriculum_candidates: 100
+cycles: 60
+device: cpu
+distance: euclidean
+distance_placement: goal_term
+distribution: standard
+energy_height_index: null
+env_kwargs:
+  maze_map:
+  - - 1
+    - 1
+    - 1
+    - 1
+    - 1
+  - - 1
+    - g
+    - 0
+    - 0
+    - 1
+  - - 1
+    - 1
+    - 1
+    - 0
+    - 1
+  - - 1
+    - r
+    - 0
+    - 0
+    - 1
+  - - 1
+    - 1
+    - 1
+    - 1
+    - 1
+episodes: 50
+epochs: 1
+eval_episodes: 100
+gamma: 0.98
+goal_noise: 0.05
+goal_noise_dims: null
+goal_noise_empty_pool: true
+goal_terminates: false
+graph_spacing: 0.025
+graph_stencil: 2
+her_ratio: 0.8
+her_strategy: future
+hgg_L: 5.0
+hgg_c: 3.0
+hidden_layers: 3
+hidden_size: 256
+horizon: null
+logger: ''
+method: her
+noise_eps: 0.2
+normalizer_data: sampled
+normalizer_next_observation: true
+oracle_envs: 100
+oracle_estimator: shared
+oracle_rollouts: 1000
+oracle_samples: 100
+out: /work/snap/results/pointmaze_umaze_far/her-s0
+plots: true
+polyak: 0.95
+pool_size: 1000
+pool_threshold: 0.01
+prioritization: none
+progress_bar: false
+random_eps: 0.3
+resume: false
+reward_range: null
+rollout_batch: 50
+schedule: episode
+seed: 0
+task: PointMaze_UMaze-v3
+threads: 1
+update_implementation: manual
+updates_per_episode: 20
+warmup_steps: 10000
