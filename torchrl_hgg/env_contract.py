@@ -18,9 +18,10 @@ from dataclasses import dataclass
 import torch
 from tensordict import NestedKey, unravel_key
 from torchrl.data import Bounded
-from torchrl.envs import Compose, DoubleToFloat, EnvBase, StepCounter, TransformedEnv
+from torchrl.envs import DoubleToFloat, EnvBase, StepCounter
 from torchrl.envs.batched_envs import BatchedEnvBase
 
+from torchrl_hgg.envs.make import find_in_env_stack
 from torchrl_hgg.rewards import RewardRange, reward_range_of
 
 
@@ -54,24 +55,6 @@ class GoalEnvFacts:
     has_success_key: bool
 
 
-def _stack(env) -> list:
-    """``env``, the envs it wraps and their transforms, outermost first; started
-    ``SerialEnv`` sub-envs too (a ``ParallelEnv``'s live in its workers)."""
-    found = []
-    while True:
-        found.append(env)
-        if isinstance(env, TransformedEnv):
-            transform = env.transform
-            found.extend(transform if isinstance(transform, Compose) else [transform])
-            env = env.base_env
-            continue
-        sub_envs = env.__dict__.get("_envs") if isinstance(env, BatchedEnvBase) else None
-        if sub_envs and isinstance(sub_envs[0], EnvBase):
-            env = sub_envs[0]
-            continue
-        return found
-
-
 def env_time_limit(env: EnvBase) -> int | None:
     """The episode length the env itself enforces, or ``None`` where none is stated.
 
@@ -84,7 +67,7 @@ def env_time_limit(env: EnvBase) -> int | None:
         20
     """
     limits = []
-    for part in _stack(env):
+    for _, part in find_in_env_stack(env, (EnvBase, StepCounter)):
         if isinstance(part, StepCounter) and part.max_steps is not None:
             limits.append(int(part.max_steps))
         gym_env = part.__dict__.get("_env")
@@ -283,20 +266,16 @@ def check_goal_env(
             "mask): a SerialEnv / ParallelEnv, or a batched make_goal_env."
         )
     if partial_steps:
-        above = []
-        for part in _stack(env):
-            if not isinstance(part, BatchedEnvBase):
-                above.append(part)
-                continue
-            # Over TorchRL's batched envs only (make_goal_env's own wrapper steps masks itself).
-            if any(isinstance(t, DoubleToFloat) for t in above):
-                problems.append(
-                    "DoubleToFloat is appended outside the batched env: a partial step writes "
-                    "the stepped envs' float64 values into the batch's float32 entries and "
-                    "fails. Append it to each single env, inside: SerialEnv(n, lambda: "
-                    "TransformedEnv(GymEnv(...), DoubleToFloat()))."
-                )
-            break
+        # Over TorchRL's batched envs only (make_goal_env's own wrapper steps masks itself).
+        stack = [item for _, item in find_in_env_stack(env, (BatchedEnvBase, DoubleToFloat))]
+        batched = [i for i, item in enumerate(stack) if isinstance(item, BatchedEnvBase)]
+        if batched and any(isinstance(item, DoubleToFloat) for item in stack[: batched[0]]):
+            problems.append(
+                "DoubleToFloat is appended outside the batched env: a partial step writes "
+                "the stepped envs' float64 values into the batch's float32 entries and "
+                "fails. Append it to each single env, inside: SerialEnv(n, lambda: "
+                "TransformedEnv(GymEnv(...), DoubleToFloat()))."
+            )
     if problems:
         raise GoalEnvError(problems)
     return GoalEnvFacts(
