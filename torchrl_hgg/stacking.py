@@ -1,0 +1,501 @@
+"""Many seeds in one process: S independent DDPG + HER agents trained by one set of calls.
+
+A seed's update on a 256-transition minibatch is about 8 ms on one CPU thread,
+of which about 5 ms are matrix products (``benchmarks/ddpg_update.py``); a
+policy forward for one env is about 0.4 ms, nearly all of it per-call cost.
+Stacking S seeds' parameters into ``[S, ...]`` tensors turns S calls into
+one: batched matrix products (``torch.baddbmm``) over the seed dimension,
+one Adam kernel over all seeds' parameters (Adam is element-wise, so this is
+each seed's own Adam), one polyak update. Nothing learnt is shared: every
+operation acts on each seed's slice alone (``tests/test_stacking.py`` changes
+one seed's data and checks that the others' results do not move by one bit).
+
+A batched matrix product sums in another order than a single one, so a
+stacked seed's numbers differ from its single run's by rounding (about
+``1e-7`` relative per update, which a long run amplifies as any rounding
+change does); ``docs/design.md`` ("Stacked seeds") says what is and is not
+bitwise.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_hgg._validation import check_positive, check_unit
+from torchrl_hgg.loss import HERDDPGLoss
+from torchrl_hgg.networks import GoalConditionedActor, GoalConditionedCritic
+from torchrl_hgg.normalizer import RunningNormalizer
+
+
+def _linear_layers(mlp: nn.Module, name: str) -> list[nn.Linear]:
+    """The Linear layers of a ReLU MLP, in order; anything else is refused."""
+    layers = list(mlp.children())
+    linear = layers[0::2]
+    between = layers[1::2]
+    if (
+        not all(isinstance(layer, nn.Linear) and layer.bias is not None for layer in linear)
+        or not all(isinstance(layer, nn.ReLU) for layer in between)
+        or len(linear) != len(between) + 1
+    ):
+        raise ValueError(
+            f"stacking needs the {name} of make_actor_critic: Linear layers (with bias) with a "
+            f"ReLU between each two, got {mlp}."
+        )
+    return linear
+
+
+def _stacked_mlp(x: torch.Tensor, layers: Sequence[tuple[torch.Tensor, torch.Tensor]]):
+    """A ReLU MLP per seed: ``x`` is ``[S, N, in]``, each layer ``(weight [S, out, in], bias [S, out])``."""
+    last = len(layers) - 1
+    for index, (weight, bias) in enumerate(layers):
+        x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+        if index < last:
+            x = torch.relu(x)
+    return x
+
+
+class StackedNormalizer:
+    """S seeds' :class:`~torchrl_hgg.normalizer.RunningNormalizer` statistics as ``[S, size]`` tensors.
+
+    Each seed's statistics are updated from its own rows only, with the same
+    float64 sums, ``eps`` floor and clip as the single normaliser.
+
+    Args:
+        normalizers (sequence of RunningNormalizer): one per seed, same size,
+            ``eps`` and ``clip``; their current statistics are copied.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_hgg.normalizer import RunningNormalizer
+        >>> stacked = StackedNormalizer([RunningNormalizer(2), RunningNormalizer(2)])
+        >>> stacked.update(torch.tensor([[[0.0, 1.0], [2.0, 1.0]], [[5.0, 5.0], [5.0, 5.0]]]))
+        >>> stacked.mean
+        tensor([[1., 1.],
+                [5., 5.]])
+        >>> stacked(torch.tensor([[[3.0, 1.05]], [[5.0, 5.0]]]))
+        tensor([[[2.0000, 5.0000]],
+        <BLANKLINE>
+                [[0.0000, 0.0000]]])
+    """
+
+    STATISTICS = ("sum", "sumsq", "count", "mean", "std")
+
+    def __init__(self, normalizers: Sequence[RunningNormalizer]):
+        first = normalizers[0]
+        for index, other in enumerate(normalizers):
+            if not isinstance(other, RunningNormalizer):
+                raise ValueError(
+                    f"normalizers[{index}] must be a RunningNormalizer, got {other!r}."
+                )
+            if (other.size, other.eps, other.clip) != (first.size, first.eps, first.clip):
+                raise ValueError(
+                    f"normalizers[{index}] has size={other.size}, eps={other.eps}, "
+                    f"clip={other.clip}; normalizers[0] has size={first.size}, eps={first.eps}, "
+                    f"clip={first.clip}: a stack holds one configuration."
+                )
+        self.size, self.eps, self.clip = first.size, first.eps, first.clip
+        for name in self.STATISTICS:
+            setattr(self, name, torch.stack([getattr(n, name).detach() for n in normalizers]))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Adds ``x`` (``[S, ..., size]``: each seed's own vectors) to each seed's statistics."""
+        if x.shape[0] != self.count.shape[0] or x.shape[-1] != self.size:
+            raise ValueError(
+                f"expected [{self.count.shape[0]}, ..., {self.size}] (seeds first), got shape "
+                f"{tuple(x.shape)}."
+            )
+        x = x.detach().reshape(x.shape[0], -1, self.size).to(self.sum)
+        self.sum.add_(x.sum(1))
+        self.sumsq.add_(x.square().sum(1))
+        self.count.add_(x.shape[1])
+        mean = self.sum / self.count.unsqueeze(-1)
+        var = (self.sumsq / self.count.unsqueeze(-1) - mean.square()).clamp_min(self.eps**2)
+        self.mean.copy_(mean)
+        self.std.copy_(var.sqrt())
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalises ``[S, N, size]`` inputs by each seed's statistics."""
+        return ((x - self.mean.unsqueeze(1)) / self.std.unsqueeze(1)).clamp(-self.clip, self.clip)
+
+    def export(self, normalizers: Sequence[RunningNormalizer]) -> None:
+        """Copies each seed's statistics into its single normaliser, in place."""
+        with torch.no_grad():
+            for index, normalizer in enumerate(normalizers):
+                for name in self.STATISTICS:
+                    getattr(normalizer, name).copy_(getattr(self, name)[index])
+
+    def state_dict(self) -> dict:
+        return {name: getattr(self, name).clone() for name in self.STATISTICS}
+
+    def load_state_dict(self, state: dict) -> None:
+        with torch.no_grad():
+            for name in self.STATISTICS:
+                getattr(self, name).copy_(state[name])
+
+
+class StackedDDPG:
+    """S seeds' DDPG + HER agents (HER baselines, as in HGG) in ``[S, ...]`` tensors, trained at once.
+
+    Reference: Ren et al., "Exploration via Hindsight Goal Generation",
+    NeurIPS 2019 (appendix B.2: every curve from 10 runs); the update is that
+    of :meth:`HERDDPGLoss.losses_and_grads
+    <torchrl_hgg.loss.HERDDPGLoss.losses_and_grads>` and
+    :class:`~torchrl_hgg.optimizer_step.DDPGOptimizerStep`, per seed.
+
+    Built from one :class:`~torchrl_hgg.loss.HERDDPGLoss` per seed over the
+    networks of :func:`~torchrl_hgg.networks.make_actor_critic` (each made
+    with its own seed, as a single run makes it): their actors, critics,
+    target networks and normalisers are copied into stacked tensors, which
+    are from then on the agents' state. :meth:`update` runs one update of
+    every seed on its own minibatch (``[S, B]`` transitions), :meth:`act` one
+    policy forward for every seed's envs, :meth:`update_target` and
+    :meth:`update_normalizers` likewise. :meth:`export` copies the stacked
+    state back into the seeds' own modules, in place, for what needs a single
+    seed's networks (an HGG proposer's critic values, a seed's evaluation).
+
+    Args:
+        losses (sequence of HERDDPGLoss): one per seed, with the same network
+            sizes, action bounds, gamma, ``action_l2``, reward range and
+            ``clip_return``; TD(0) targets, mean reduction and the ``"l2"``
+            critic loss (what the single fused update computes).
+
+    Keyword Args:
+        actor_lr (float, optional): Adam's step size for the actors. Defaults to ``1e-3``.
+        critic_lr (float, optional): Adam's step size for the critics. Defaults to ``1e-3``.
+        polyak (float, optional): weight of the old target parameters. Defaults to ``0.95``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_hgg import HERDDPGLoss, make_actor_critic
+        >>> losses = []
+        >>> for seed in range(3):
+        ...     _ = torch.manual_seed(seed)
+        ...     nets = make_actor_critic(4, 2, 2, hidden_sizes=(16, 16))
+        ...     losses.append(HERDDPGLoss(nets.actor, nets.critic))
+        >>> stack = StackedDDPG(losses)
+        >>> S, B = 3, 32
+        >>> batch = TensorDict({"observation": torch.randn(S, B, 4),
+        ...     "desired_goal": torch.randn(S, B, 2), "action": torch.rand(S, B, 2) * 2 - 1,
+        ...     "next": {"observation": torch.randn(S, B, 4), "desired_goal": torch.randn(S, B, 2),
+        ...              "reward": -torch.ones(S, B, 1),
+        ...              "terminated": torch.zeros(S, B, 1, dtype=torch.bool)}}, [S, B])
+        >>> stack.update_normalizers(batch)
+        >>> losses_now = stack.update(batch)
+        >>> stack.update_target()
+        >>> losses_now["loss_value"].shape, stack.act(batch["observation"], batch["desired_goal"]).shape
+        (torch.Size([3]), torch.Size([3, 32, 2]))
+        >>> stack.export()  # each seed's own actor now holds its stacked parameters
+        >>> single = losses[1].actor_network.module(batch["observation"][1], batch["desired_goal"][1])
+        >>> torch.allclose(single, stack.act(batch["observation"], batch["desired_goal"])[1], atol=1e-6)
+        True
+    """
+
+    def __init__(
+        self,
+        losses: Sequence[HERDDPGLoss],
+        *,
+        actor_lr: float = 1e-3,
+        critic_lr: float = 1e-3,
+        polyak: float = 0.95,
+    ):
+        losses = list(losses)
+        if not losses:
+            raise ValueError("a stack needs at least one seed's loss, got none.")
+        for index, loss in enumerate(losses):
+            if not isinstance(loss, HERDDPGLoss):
+                raise ValueError(
+                    f"losses[{index}] must be a HERDDPGLoss, got {type(loss).__name__}."
+                )
+            loss._check_direct_settings("a stacked update")
+            if loss.loss_function != "l2":
+                raise ValueError(
+                    f"losses[{index}] has loss_function={loss.loss_function!r}; the stacked "
+                    "update computes the 'l2' critic loss."
+                )
+        first = losses[0]
+        for index, loss in enumerate(losses[1:], 1):
+            mine = (loss.return_bounds, loss.clip_return, loss.action_l2)
+            theirs = (first.return_bounds, first.clip_return, first.action_l2)
+            if mine != theirs or float(loss.value_estimator.gamma) != float(
+                first.value_estimator.gamma
+            ):
+                raise ValueError(
+                    f"losses[{index}] has return bounds, clip_return, action_l2 {mine} and gamma "
+                    f"{float(loss.value_estimator.gamma)}; losses[0] has {theirs} and gamma "
+                    f"{float(first.value_estimator.gamma)}: a stack trains one configuration."
+                )
+        self.losses = losses
+        self.polyak = check_unit("polyak", polyak, closed_right=False)
+        calls = [loss._direct_calls() for loss in losses]
+        self._keys = calls[0]
+        nets = [c.networks for c in calls]
+        for index, net in enumerate(nets):
+            if not isinstance(net.actor, GoalConditionedActor) or not isinstance(
+                net.critic, GoalConditionedCritic
+            ):
+                raise ValueError(
+                    f"losses[{index}]: stacking needs the networks of make_actor_critic, got "
+                    f"{type(net.actor).__name__} and {type(net.critic).__name__}."
+                )
+            if net.critic.obs_normalizer is not net.actor.obs_normalizer:
+                raise ValueError(
+                    f"losses[{index}]: actor and critic must share their normalisers, as "
+                    "make_actor_critic builds them."
+                )
+        self._single = {
+            name: [[(layer.weight, layer.bias) for layer in _linear_layers(getattr(n, name).mlp, name)]
+                   for n in nets]
+            for name in ("actor", "critic", "target_actor", "target_critic")
+        }  # fmt: skip
+        shapes = {
+            name: [[(w.shape, b.shape) for w, b in seed] for seed in per_seed]
+            for name, per_seed in self._single.items()
+        }
+        for name, per_seed in shapes.items():
+            for index, seed in enumerate(per_seed):
+                if seed != per_seed[0]:
+                    raise ValueError(
+                        f"losses[{index}]'s {name} has layers {seed}, losses[0]'s {per_seed[0]}: "
+                        "a stack holds networks of one size."
+                    )
+        loc, scale = nets[0].actor.action_loc, nets[0].actor.action_scale
+        for index, net in enumerate(nets):
+            if not (
+                torch.equal(net.actor.action_loc, loc)
+                and torch.equal(net.actor.action_scale, scale)
+            ):
+                raise ValueError(
+                    f"losses[{index}] has action bounds loc={net.actor.action_loc.tolist()}, "
+                    f"scale={net.actor.action_scale.tolist()}; losses[0] has loc={loc.tolist()}, "
+                    f"scale={scale.tolist()}."
+                )
+        self.action_loc, self.action_scale = loc.detach().clone(), scale.detach().clone()
+        self._single_normalizers = {
+            "obs": [n.actor.obs_normalizer for n in nets],
+            "goal": [n.actor.goal_normalizer for n in nets],
+        }
+        self.obs_normalizer = StackedNormalizer(self._single_normalizers["obs"])
+        self.goal_normalizer = StackedNormalizer(self._single_normalizers["goal"])
+        self.layers = {
+            name: [
+                tuple(
+                    torch.stack([seed[i][part].detach() for seed in per_seed])
+                    .clone()
+                    .requires_grad_(name in ("actor", "critic"))
+                    for part in (0, 1)
+                )
+                for i in range(len(per_seed[0]))
+            ]
+            for name, per_seed in self._single.items()
+        }
+        self.gamma = float(first.value_estimator.gamma)
+        self.return_bounds = first.return_bounds if first.clip_return else None
+        self.action_l2 = first.action_l2
+        self.actor_optimizer = torch.optim.Adam(
+            self._parameters("actor"), lr=check_positive("actor_lr", actor_lr), fused=True
+        )
+        self.critic_optimizer = torch.optim.Adam(
+            self._parameters("critic"), lr=check_positive("critic_lr", critic_lr), fused=True
+        )
+
+    @property
+    def seeds(self) -> int:
+        """S, the number of stacked seeds."""
+        return len(self.losses)
+
+    def _parameters(self, name: str) -> list[torch.Tensor]:
+        return [tensor for layer in self.layers[name] for tensor in layer]
+
+    def _actor(self, name: str, observation, goal) -> torch.Tensor:
+        inputs = torch.cat([self.obs_normalizer(observation), self.goal_normalizer(goal)], -1)
+        out = torch.tanh(_stacked_mlp(inputs, self.layers[name]))
+        return self.action_loc + self.action_scale * out
+
+    def _critic(self, name: str, observation, goal, action) -> torch.Tensor:
+        inputs = torch.cat(
+            [
+                self.obs_normalizer(observation),
+                self.goal_normalizer(goal),
+                (action - self.action_loc) / self.action_scale,
+            ],
+            -1,
+        )
+        return _stacked_mlp(inputs, self.layers[name])
+
+    @torch.no_grad()
+    def act(self, observation: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
+        """Every seed's policy action, ``[S, N, action_dim]``, for ``[S, N, ...]`` inputs."""
+        return self._actor("actor", observation, desired_goal)
+
+    @torch.no_grad()
+    def value(
+        self, observation: torch.Tensor, desired_goal: torch.Tensor, action: torch.Tensor
+    ) -> torch.Tensor:
+        """Every seed's critic, ``[S, N, 1]``, for ``[S, N, ...]`` inputs."""
+        return self._critic("critic", observation, desired_goal, action)
+
+    def update(self, batch: TensorDictBase) -> TensorDict:
+        """One critic and one actor step of every seed on its own minibatch (``batch``: ``[S, B]``).
+
+        Returns the detached per-seed ``loss_actor``, ``loss_value``,
+        ``pred_value`` (mean prediction) and ``action_penalty`` (``[S]``) and
+        ``target_value`` (``[S, B]``), as a single update returns them per seed.
+        """
+        if batch.batch_dims != 2 or batch.batch_size[0] != self.seeds:
+            raise ValueError(
+                f"a stacked update takes [seeds={self.seeds}, batch] transitions, got batch size "
+                f"{list(batch.batch_size)}."
+            )
+        keys = self._keys
+        observation, goal = (batch.get(key) for key in keys.actor_keys)
+        next_observation, next_goal = (batch.get(key) for key in keys.next_actor_keys)
+        with torch.no_grad():
+            next_action = self._actor("target_actor", next_observation, next_goal)
+            next_value = self._critic("target_critic", next_observation, next_goal, next_action)
+            terminated = batch.get(keys.terminated_key, None)
+            if terminated is None:
+                terminated = batch.get(keys.done_key)
+            reward = batch.get(keys.reward_key)
+            target_value = (reward + self.gamma * (~terminated).to(reward) * next_value).squeeze(-1)
+            if self.return_bounds is not None:
+                target_value = target_value.clamp(*self.return_bounds)
+        action = batch.get(keys.critic_keys[keys.action_index])
+        pred_value = self._critic("critic", observation, goal, action).squeeze(-1)
+        loss_value = (pred_value - target_value).square().mean(-1)
+        policy_action = self._actor("actor", observation, goal)
+        policy_value = self._critic("critic", observation, goal, policy_action).squeeze(-1)
+        pre_scale = (policy_action - self.action_loc) / self.action_scale
+        action_penalty = pre_scale.square().flatten(1).mean(-1)
+        loss_actor = (-policy_value).mean(-1) + self.action_l2 * action_penalty
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        # Seeds share no tensor: the gradient of the sum is each seed's own gradient.
+        # As in the single update, the actor loss reaches the critic only through the
+        # action, so each backward is restricted to its own network.
+        torch.autograd.backward(loss_value.sum(), inputs=self._parameters("critic"))
+        torch.autograd.backward(loss_actor.sum(), inputs=self._parameters("actor"))
+        self.critic_optimizer.step()
+        self.actor_optimizer.step()
+        return TensorDict(
+            {
+                "loss_actor": loss_actor.detach(),
+                "loss_value": loss_value.detach(),
+                "pred_value": pred_value.detach().mean(-1),
+                "target_value": target_value,
+                "action_penalty": action_penalty.detach(),
+            },
+            batch_size=[self.seeds],
+        )
+
+    @torch.no_grad()
+    def update_target(self) -> None:
+        """Polyak update of every seed's target actor and critic."""
+        for live, target in (("actor", "target_actor"), ("critic", "target_critic")):
+            for source, goal in zip(self._parameters(live), self._parameters(target), strict=True):
+                goal.lerp_(source, 1 - self.polyak)
+
+    def update_normalizers(
+        self,
+        transitions: TensorDictBase,
+        *,
+        observation_key: NestedKey = "observation",
+        desired_goal_key: NestedKey = "desired_goal",
+    ) -> None:
+        """Adds each seed's transitions (``[S, ...]``) to its observation and goal statistics."""
+        self.obs_normalizer.update(transitions.get(observation_key))
+        self.goal_normalizer.update(transitions.get(desired_goal_key))
+
+    @torch.no_grad()
+    def export(self) -> None:
+        """Copies every seed's stacked networks, targets and statistics into its own loss, in place."""
+        for name, per_seed in self._single.items():
+            for index, layers in enumerate(per_seed):
+                for (weight, bias), (stacked_weight, stacked_bias) in zip(
+                    layers, self.layers[name], strict=True
+                ):
+                    weight.copy_(stacked_weight[index])
+                    bias.copy_(stacked_bias[index])
+        self.obs_normalizer.export(self._single_normalizers["obs"])
+        self.goal_normalizer.export(self._single_normalizers["goal"])
+
+    def actor_module(
+        self,
+        *,
+        observation_key: NestedKey = "observation",
+        desired_goal_key: NestedKey = "desired_goal",
+        action_key: NestedKey = "action",
+    ) -> TensorDictModule:
+        """The stacked policy as a ``TensorDictModule`` for envs whose batch is the S seeds'
+        envs one after another (``[S * N]``, seed ``s`` owning rows ``s*N .. s*N + N - 1``).
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_hgg import HERDDPGLoss, make_actor_critic
+            >>> losses = [HERDDPGLoss(*make_actor_critic(3, 2, 2, hidden_sizes=(8,))[:2])
+            ...           for _ in range(2)]
+            >>> policy = StackedDDPG(losses).actor_module()
+            >>> policy(TensorDict(observation=torch.randn(6, 3), desired_goal=torch.randn(6, 2),
+            ...                   batch_size=[6]))["action"].shape
+            torch.Size([6, 2])
+        """
+        return TensorDictModule(
+            _FlatStackedActor(self),
+            in_keys=[observation_key, desired_goal_key],
+            out_keys=[action_key],
+        )
+
+    def state_dict(self) -> dict:
+        """The stacked networks, targets, statistics and both Adam states."""
+        return {
+            "layers": {
+                name: [(w.detach().clone(), b.detach().clone()) for w, b in layers]
+                for name, layers in self.layers.items()
+            },
+            "obs_normalizer": self.obs_normalizer.state_dict(),
+            "goal_normalizer": self.goal_normalizer.state_dict(),
+            # Copies: the optimisers keep updating their own moments in place.
+            "actor_optimizer": copy.deepcopy(self.actor_optimizer.state_dict()),
+            "critic_optimizer": copy.deepcopy(self.critic_optimizer.state_dict()),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Loads a :meth:`state_dict` of a stack of the same seeds and sizes."""
+        with torch.no_grad():
+            for name, layers in self.layers.items():
+                for (weight, bias), (saved_weight, saved_bias) in zip(
+                    layers, state["layers"][name], strict=True
+                ):
+                    weight.copy_(saved_weight)
+                    bias.copy_(saved_bias)
+        self.obs_normalizer.load_state_dict(state["obs_normalizer"])
+        self.goal_normalizer.load_state_dict(state["goal_normalizer"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+
+
+class _FlatStackedActor(nn.Module):
+    """The stacked policy on a flat batch of the S seeds' envs, seed-major."""
+
+    def __init__(self, stack: StackedDDPG):
+        super().__init__()
+        self.stack = stack
+
+    def forward(self, observation: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
+        seeds = self.stack.seeds
+        if observation.shape[0] % seeds:
+            raise ValueError(
+                f"a batch of {observation.shape[0]} envs does not split into {seeds} seeds' "
+                "equal blocks."
+            )
+        shape = (seeds, observation.shape[0] // seeds)
+        action = self.stack.act(observation.reshape(*shape, -1), desired_goal.reshape(*shape, -1))
+        return action.reshape(observation.shape[0], -1)
