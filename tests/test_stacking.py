@@ -211,3 +211,80 @@ def test_stacked_normalizer_keeps_each_seeds_statistics_as_the_single_one():
         torch.testing.assert_close(stacked.mean[s], single.mean)
         torch.testing.assert_close(stacked.std[s], single.std)
         assert stacked.count[s] == single.count == 150
+
+
+def test_a_stacked_env_seeds_each_block_as_its_single_run():
+    from torchrl_hgg import make_goal_env
+    from torchrl_hgg.envs.tasks import env_id
+    from torchrl_hgg.stacking import seed_blocks
+
+    task = env_id("FetchPush", "interval")
+    singles = [make_goal_env(task, num_envs=3, seed=seed) for seed in (0, 7)]
+    stacked = make_goal_env(task, num_envs=6, seed=seed_blocks([0, 7], 3))
+    for _ in range(2):  # the first reset and the next: the streams continue alike
+        expected = torch.cat([env.reset()["desired_goal"] for env in singles])
+        assert torch.equal(stacked.reset()["desired_goal"], expected)
+    with pytest.raises(ValueError, match=r"one int per copy \(6\), got \[0, 1\]"):
+        make_goal_env(task, num_envs=6, seed=[0, 1])
+    for env in (*singles, stacked):
+        env.close()
+
+
+class TaggedProposer:
+    """Proposes its own tag in every coordinate, and records the rows it was asked for."""
+
+    def __init__(self, tag):
+        from torchrl_hgg.pool import TrajectoryPool
+
+        self.tag = tag
+        self.asked = []
+        self.pool = TrajectoryPool()
+
+    def propose(self, initial_achieved_goal, desired_goal):
+        self.asked.append(desired_goal.clone())
+        return torch.full_like(desired_goal, self.tag)
+
+
+def test_each_seed_proposes_for_and_pools_its_own_block_only():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_hgg import HGGTransform
+    from torchrl_hgg.stacking import StackedProposers
+    from torchrl_hgg.testing import make_point_env, point_reward_fn
+
+    proposers = [TaggedProposer(0.25), TaggedProposer(-0.5)]
+    env = TransformedEnv(
+        make_point_env(num_envs=6, seed=0),
+        HGGTransform(StackedProposers(proposers), point_reward_fn()),
+    )
+    rollout = env.rollout(20, break_when_any_done=False)
+    first = rollout[:, 0]
+    assert first["desired_goal"][:3].eq(0.25).all() and first["desired_goal"][3:].eq(-0.5).all()
+    # Each proposer saw its own block's targets, in env order.
+    torch.testing.assert_close(proposers[0].asked[0], first["target_goal"][:3])
+    torch.testing.assert_close(proposers[1].asked[0], first["target_goal"][3:])
+    # The episodes ended at the time limit: each went to its own seed's pool, tagged by its
+    # first achieved goal.
+    for proposer, rows in zip(proposers, (slice(0, 3), slice(3, 6)), strict=True):
+        assert len(proposer.pool) == 3
+        pooled = proposer.pool.trajectories()["achieved_goals"][:, 0]
+        torch.testing.assert_close(pooled, first["achieved_goal"][rows])
+    # A partial reset asks only the reset env's seed.
+    td = env.reset()
+    td["_reset"] = torch.tensor([False, False, False, False, True, False]).unsqueeze(-1)
+    env.reset(td)
+    assert [len(p.asked) for p in proposers] == [2, 3] and proposers[1].asked[-1].shape[0] == 1
+
+
+def test_stacked_proposers_refuse_what_would_share_state():
+    from torchrl_hgg.stacking import StackedProposers
+
+    one = TaggedProposer(0.0)
+    with pytest.raises(ValueError, match="a proposer of its own; one appears twice"):
+        StackedProposers([one, one])
+    shared = TaggedProposer(1.0)
+    shared.pool = one.pool
+    with pytest.raises(ValueError, match="two proposers share one"):
+        StackedProposers([one, shared])
+    with pytest.raises(ValueError, match="propose"):
+        StackedProposers([one, object()])

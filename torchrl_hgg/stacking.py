@@ -499,3 +499,153 @@ class _FlatStackedActor(nn.Module):
         shape = (seeds, observation.shape[0] // seeds)
         action = self.stack.act(observation.reshape(*shape, -1), desired_goal.reshape(*shape, -1))
         return action.reshape(observation.shape[0], -1)
+
+
+def seed_blocks(seeds: Sequence[int], envs_per_seed: int) -> list[int]:
+    """Per-env seeds of S seeds' envs side by side, each block seeded as a single run seeds its envs.
+
+    A single run's ``make_goal_env(..., num_envs=N, seed=s)`` seeds copy ``i``
+    with ``s + i`` (gymnasium's vector envs); the stacked env's block of seed
+    ``s`` gets the same, so its episodes are the single run's. Pass the result
+    as ``make_goal_env(..., num_envs=S * N, seed=seed_blocks(seeds, N))``.
+
+    Examples:
+        >>> seed_blocks([0, 10], 3)
+        [0, 1, 2, 10, 11, 12]
+    """
+    if isinstance(envs_per_seed, bool) or not isinstance(envs_per_seed, int) or envs_per_seed < 1:
+        raise ValueError(f"envs_per_seed must be a positive integer, got {envs_per_seed!r}.")
+    return [int(seed) + index for seed in seeds for index in range(envs_per_seed)]
+
+
+def _seed_of_rows(env_index: torch.Tensor, envs: int, seeds: int) -> torch.Tensor:
+    if envs % seeds:
+        raise ValueError(
+            f"an env of {envs} envs does not split into {seeds} seeds' equal blocks: build it "
+            f"with {seeds} x (envs per seed) envs, seed-major."
+        )
+    return env_index.cpu() // (envs // seeds)
+
+
+class StackedProposers:
+    """S seeds' goal proposers behind one goal-proposal transform over the S seeds' envs.
+
+    Reference: Ren et al., "Exploration via Hindsight Goal Generation",
+    NeurIPS 2019 (Alg. 1, one matching per seed). The env holds the seeds'
+    envs seed-major (seed ``s`` owns rows ``s * N .. s * N + N - 1`` of a batch
+    of ``S * N``); :class:`~torchrl_hgg.transforms.HGGTransform` sends each
+    reset env's row to its own seed's proposer, so each seed matches its own
+    targets against its own pool, and offers each finished episode to its own
+    seed's pool. A seed's proposals are those its proposer would make for its
+    envs alone.
+
+    Args:
+        proposers (sequence of GoalProposer): one per seed, e.g.
+            :class:`~torchrl_hgg.proposer.HGGGoalProposer` s over each seed's
+            own networks and pool, or :class:`~torchrl_hgg.proposer.TargetGoals`.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl_hgg import HGGTransform
+        >>> from torchrl_hgg.proposer import TargetGoals
+        >>> from torchrl_hgg.testing import make_point_env, point_reward_fn
+        >>> class Constant:
+        ...     def __init__(self, value):
+        ...         self.value = value
+        ...     def propose(self, initial_achieved_goal, desired_goal):
+        ...         return torch.full_like(desired_goal, self.value)
+        >>> proposers = StackedProposers([Constant(0.1), Constant(0.2)])
+        >>> env = TransformedEnv(make_point_env(num_envs=4, seed=0),
+        ...                      HGGTransform(proposers, point_reward_fn()))
+        >>> env.reset()["desired_goal"][:, 0].tolist()  # seed 0's two envs, then seed 1's
+        [0.10000000149011612, 0.10000000149011612, 0.20000000298023224, 0.20000000298023224]
+    """
+
+    def __init__(self, proposers: Sequence):
+        proposers = list(proposers)
+        if not proposers:
+            raise ValueError("StackedProposers needs one proposer per seed, got none.")
+        for index, proposer in enumerate(proposers):
+            if not callable(getattr(proposer, "propose", None)):
+                raise ValueError(
+                    f"proposers[{index}] must have a propose(initial_achieved_goal, "
+                    f"desired_goal) method, got {type(proposer).__name__}."
+                )
+        if len({id(proposer) for proposer in proposers}) != len(proposers):
+            raise ValueError("each seed needs a proposer of its own; one appears twice.")
+        self.proposers = proposers
+        pools = [getattr(proposer, "pool", None) for proposer in proposers]
+        if any(pool is None for pool in pools) and not all(pool is None for pool in pools):
+            raise ValueError("either every seed's proposer has a pool, or none has.")
+        if len({id(pool) for pool in pools}) != len(pools) and pools[0] is not None:
+            raise ValueError("each seed needs a pool of its own; two proposers share one.")
+        self.pool = None if pools[0] is None else _StackedPools(pools)
+
+    @property
+    def seeds(self) -> int:
+        return len(self.proposers)
+
+    def propose(self, initial_achieved_goal: torch.Tensor, desired_goal: torch.Tensor):
+        """Proposals for all ``S * N`` envs at once (every env reset), seed-major."""
+        envs = desired_goal.shape[0]
+        return self.propose_rows(torch.arange(envs), envs, initial_achieved_goal, desired_goal)
+
+    def propose_rows(
+        self,
+        env_index: torch.Tensor,
+        envs: int,
+        initial_achieved_goal: torch.Tensor,
+        desired_goal: torch.Tensor,
+    ) -> torch.Tensor:
+        """Proposals for the envs ``env_index`` of an env of ``envs`` envs, each by its seed's proposer."""
+        seed = _seed_of_rows(env_index, envs, self.seeds)
+        proposed = torch.empty_like(desired_goal)
+        for index, proposer in enumerate(self.proposers):
+            rows = (seed == index).nonzero().squeeze(-1)
+            if rows.numel():
+                goals = proposer.propose(initial_achieved_goal[rows], desired_goal[rows])
+                proposed[rows] = goals.to(proposed)
+        return proposed
+
+    def state_dict(self) -> dict:
+        return {
+            "proposers": [
+                p.state_dict() if callable(getattr(p, "state_dict", None)) else None
+                for p in self.proposers
+            ]
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for proposer, saved in zip(self.proposers, state["proposers"], strict=True):
+            if saved is not None:
+                proposer.load_state_dict(saved)
+
+
+class _StackedPools:
+    """The seeds' pools, fed by env row: each finished episode goes to its own seed's pool."""
+
+    def __init__(self, pools: list):
+        self.pools = pools
+
+    def __len__(self) -> int:
+        return sum(len(pool) for pool in self.pools)
+
+    def extend_rows(
+        self,
+        env_index: torch.Tensor,
+        envs: int,
+        achieved_goals: torch.Tensor,
+        *,
+        initial_observation: torch.Tensor,
+        lengths: torch.Tensor,
+    ) -> None:
+        seed = _seed_of_rows(env_index, envs, len(self.pools))
+        for index, pool in enumerate(self.pools):
+            rows = (seed == index).nonzero().squeeze(-1)
+            if rows.numel():
+                pool.extend(
+                    achieved_goals[rows],
+                    initial_observation=initial_observation[rows],
+                    lengths=lengths[rows.to(lengths.device)],
+                )

@@ -18,6 +18,7 @@ from torchrl_hgg.env_contract import check_goal_env
 from torchrl_hgg.envs.make import check_terminal_observations, find_in_env_stack
 from torchrl_hgg.proposer import GoalProposer, TargetGoals
 from torchrl_hgg.rewards import SuccessFromReward
+from torchrl_hgg.stacking import StackedProposers
 
 _PROPOSER_OWNERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 # proposer -> the env under the TransformedEnv its transform last joined. It outlives that
@@ -205,7 +206,9 @@ class HGGTransform(Transform):
         proposer (GoalProposer): proposes the exploration goals, e.g. an
             :class:`~torchrl_hgg.proposer.HGGGoalProposer` or
             :class:`~torchrl_hgg.proposer.TargetGoals` (see
-            :class:`~torchrl_hgg.proposer.GoalProposer` for the contract).
+            :class:`~torchrl_hgg.proposer.GoalProposer` for the contract); a
+            :class:`~torchrl_hgg.stacking.StackedProposers` over stacked seeds'
+            envs sends each env's row to its own seed's proposer and pool.
         reward_fn (callable): vectorised ``reward_fn(achieved_goal, desired_goal)
             -> reward`` of the env, with leading shapes broadcast and the goal
             dimension reduced (see :func:`~torchrl_hgg.envs.make.make_reward_fn`).
@@ -373,7 +376,13 @@ class HGGTransform(Transform):
         goal_dim = target.shape[-1]
         achieved = tensordict_reset.get(self.achieved_goal_key).reshape(-1, goal_dim)
         goals = target.reshape(-1, goal_dim).clone()
-        proposed = self.proposer.propose(achieved[resetting], goals[resetting])
+        if isinstance(self.proposer, StackedProposers):
+            proposed = self.proposer.propose_rows(
+                resetting.nonzero().squeeze(-1), resetting.numel(), achieved[resetting],
+                goals[resetting],
+            )  # fmt: skip
+        else:
+            proposed = self.proposer.propose(achieved[resetting], goals[resetting])
         if proposed.shape != goals[resetting].shape:
             raise ValueError(
                 f"{type(self.proposer).__name__}.propose returned goals of shape "
@@ -428,11 +437,15 @@ class HGGTransform(Transform):
         if not finished.numel():
             return
         goals = self._episode_length[finished]  # m(s_0..s_T): one more than the steps
-        self._pool.extend(
-            self._episode_goals[finished, : int(goals.max())].clone(),
-            initial_observation=self._episode_start[finished].clone(),
-            lengths=goals - 1,
-        )
+        episodes = {
+            "initial_observation": self._episode_start[finished].clone(),
+            "lengths": goals - 1,
+        }
+        achieved = self._episode_goals[finished, : int(goals.max())].clone()
+        if isinstance(self.proposer, StackedProposers):
+            self._pool.extend_rows(finished, self._episode_length.shape[0], achieved, **episodes)
+        else:
+            self._pool.extend(achieved, **episodes)
         self._episode_length[finished] = 0
 
     def _reset_mask(self, tensordict: TensorDictBase, batch_shape: torch.Size) -> torch.Tensor:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from functools import partial
 
 import gymnasium as gym
@@ -107,7 +108,7 @@ def _check_registered(env_id: str) -> None:
 def make_goal_env(
     env_id: str,
     num_envs: int = 1,
-    seed: int | None = None,
+    seed: int | Sequence[int] | None = None,
     device: str | torch.device = "cpu",
     success_info_key: str = "is_success",
     **gym_kwargs,
@@ -128,7 +129,11 @@ def make_goal_env(
             gymnasium-robotics' ids work without importing it first.
         num_envs (int, optional): number of copies; batch size ``[num_envs]``
             when larger than 1. Defaults to ``1``.
-        seed (int, optional): seed of the first reset. Defaults to ``None``.
+        seed (int or sequence of int, optional): seed of the first reset;
+            copy ``i`` of a batch gets ``seed + i`` (gymnasium's vector envs),
+            or ``seed[i]`` from a sequence of one seed per copy (as
+            :func:`~torchrl_hgg.stacking.seed_blocks` gives for stacked
+            seeds). Defaults to ``None``.
         device (str or torch.device, optional): device of the returned
             tensors. Defaults to ``"cpu"``.
         success_info_key (str, optional): the env's success flag in its step
@@ -175,8 +180,18 @@ def make_goal_env(
     )
     env.set_info_dict_reader(reader)
     env = TransformedEnv(env, DoubleToFloat())
-    if seed is not None:
+    if isinstance(seed, int) and not isinstance(seed, bool):
         env.set_seed(seed)
+    elif seed is not None:
+        seeds = list(seed)
+        if len(seeds) != num_envs or not all(
+            isinstance(s, int) and not isinstance(s, bool) for s in seeds
+        ):
+            raise ValueError(f"seed must be an int or one int per copy ({num_envs}), got {seed!r}.")
+        if num_envs == 1:
+            env.set_seed(seeds[0])
+        else:  # the list goes to the vector env's reset as is: copy i gets seeds[i]
+            env.set_seed(seeds, static_seed=True)
     return env
 
 
