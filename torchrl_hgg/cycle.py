@@ -53,6 +53,30 @@ class Schedule(Choice):
 _ENDS_AT_HORIZON = (("next", "truncated"), ("next", "done"))
 
 
+def first_episodes(rollout: TensorDictBase, horizon: int) -> TensorDictBase:
+    """Each row of a ``break_when_all_done`` rollout (``[envs, steps]``) up to its first done,
+    padded to ``horizon`` with a ``("collector", "mask")``; rows of ``horizon`` steps as they are."""
+    if rollout.shape[1] == horizon:
+        # An episode ends at the horizon, whatever the env's limit (as set_truncated).
+        end_at_horizon(rollout)
+    ends = rollout.get(("next", "done")).reshape(*rollout.shape, -1).any(-1)
+    # Steps after a row's first done repeat its last one (the env waited).
+    valid = (ends.cumsum(1) - ends.long()) == 0
+    if rollout.shape[1] == horizon and bool(valid.all()):
+        return rollout
+    rollout.set(MASK_KEY, valid)
+    return pad_episodes(rollout, horizon)
+
+
+def end_at_horizon(episode: TensorDictBase, rows: torch.Tensor | None = None) -> TensorDictBase:
+    """Marks the last step of episodes (``[E, T]``, or only ``rows`` of them) truncated and done."""
+    for key in _ENDS_AT_HORIZON:
+        flags = episode.get(key, None)
+        if flags is not None:
+            flags[slice(None) if rows is None else rows, -1] = True
+    return episode
+
+
 class NormalizerData(Choice):
     """What feeds the observation and goal normalisers.
 
@@ -284,7 +308,7 @@ class TrainingCycle:
                     break_when_any_done=False,
                     break_when_all_done=True,
                 )
-            rollout = self._first_episodes(rollout.reshape(-1, rollout.shape[-1]))
+            rollout = first_episodes(rollout.reshape(-1, rollout.shape[-1]), self.horizon)
             self._timer["rollout"] += time.perf_counter() - start
             self._store(rollout)
             if self.warm:
@@ -292,22 +316,6 @@ class TrainingCycle:
                     self._learn()
             batches.append(rollout)
         return pad_episodes(batches, self.horizon)
-
-    def _first_episodes(self, rollout: TensorDictBase) -> TensorDictBase:
-        """Each row of a ``break_when_all_done`` rollout up to its first done, padded to horizon."""
-        if rollout.shape[1] == self.horizon:
-            # An episode ends at the horizon, whatever the env's limit (as set_truncated).
-            for key in _ENDS_AT_HORIZON:
-                flags = rollout.get(key, None)
-                if flags is not None:
-                    flags[:, -1] = True
-        ends = rollout.get(("next", "done")).reshape(*rollout.shape, -1).any(-1)
-        # Steps after a row's first done repeat its last one (the env waited).
-        valid = (ends.cumsum(1) - ends.long()) == 0
-        if rollout.shape[1] == self.horizon and bool(valid.all()):
-            return rollout
-        rollout.set(MASK_KEY, valid)
-        return pad_episodes(rollout, self.horizon)
 
     def _run_per_episode(self) -> TensorDictBase:
         start = time.perf_counter()
@@ -365,11 +373,7 @@ class TrainingCycle:
         if len(steps) < self.horizon:
             return pad_episodes(episode, self.horizon), state
         # An episode ends at the horizon, whatever the env's time limit (as set_truncated).
-        for key in _ENDS_AT_HORIZON:
-            flags = episode.get(key, None)
-            if flags is not None:
-                flags[:, -1] = True
-        return episode, state
+        return end_at_horizon(episode), state
 
     def _store(self, episodes: TensorDictBase) -> None:
         start = time.perf_counter()

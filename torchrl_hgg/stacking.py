@@ -24,8 +24,9 @@ from collections.abc import Sequence
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
 
 from torchrl_hgg._validation import check_positive, check_unit
 from torchrl_hgg.loss import HERDDPGLoss
@@ -119,6 +120,18 @@ class StackedNormalizer:
         var = (self.sumsq / self.count.unsqueeze(-1) - mean.square()).clamp_min(self.eps**2)
         self.mean.copy_(mean)
         self.std.copy_(var.sqrt())
+
+    @torch.no_grad()
+    def update_seed(self, seed: int, x: torch.Tensor) -> None:
+        """Adds ``x`` (``[..., size]``) to seed ``seed``'s statistics alone."""
+        x = x.detach().reshape(-1, self.size).to(self.sum)
+        self.sum[seed].add_(x.sum(0))
+        self.sumsq[seed].add_(x.square().sum(0))
+        self.count[seed].add_(x.shape[0])
+        mean = self.sum[seed] / self.count[seed]
+        var = (self.sumsq[seed] / self.count[seed] - mean.square()).clamp_min(self.eps**2)
+        self.mean[seed].copy_(mean)
+        self.std[seed].copy_(var.sqrt())
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Normalises ``[S, N, size]`` inputs by each seed's statistics."""
@@ -490,15 +503,15 @@ class _FlatStackedActor(nn.Module):
         self.stack = stack
 
     def forward(self, observation: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
-        seeds = self.stack.seeds
-        if observation.shape[0] % seeds:
+        seeds, batch = self.stack.seeds, observation.shape[:-1]
+        envs = batch.numel()
+        if envs % seeds:
             raise ValueError(
-                f"a batch of {observation.shape[0]} envs does not split into {seeds} seeds' "
-                "equal blocks."
+                f"a batch of {envs} envs does not split into {seeds} seeds' equal blocks."
             )
-        shape = (seeds, observation.shape[0] // seeds)
+        shape = (seeds, envs // seeds)
         action = self.stack.act(observation.reshape(*shape, -1), desired_goal.reshape(*shape, -1))
-        return action.reshape(observation.shape[0], -1)
+        return action.reshape(*batch, -1)
 
 
 def seed_blocks(seeds: Sequence[int], envs_per_seed: int) -> list[int]:
@@ -649,3 +662,106 @@ class _StackedPools:
                     initial_observation=initial_observation[rows],
                     lengths=lengths[rows.to(lengths.device)],
                 )
+
+
+class StackedHERExploration(TensorDictModuleBase):
+    """HER-baselines exploration for stacked seeds: each seed's envs draw from its own generator.
+
+    Reference: Andrychowicz et al., "Hindsight Experience Replay", NeurIPS
+    2017. Per env, as :class:`~torchrl_hgg.exploration.HERExploration`: with
+    probability ``random_eps`` a uniformly random action, else the policy
+    action plus Gaussian noise of ``noise_std`` times the half-range, clipped
+    to the bounds. The batch holds the S seeds' envs seed-major (equal
+    blocks); seed ``s``'s block draws its noise, its uniform actions and its
+    coin flips, in that order, from ``generators[s]``, so a seed's random
+    stream does not depend on which seeds run beside it. :meth:`uniform`
+    gives warm-up actions from the same generators.
+
+    Args:
+        stack (StackedDDPG): the stacked agents, whose action bounds are used.
+        generators (sequence of torch.Generator): one per seed.
+
+    Keyword Args:
+        noise_std (float, optional): Defaults to ``0.2``.
+        random_eps (float, optional): Defaults to ``0.3``.
+        action_key (NestedKey, optional): Defaults to ``"action"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_hgg import HERDDPGLoss, make_actor_critic
+        >>> stack = StackedDDPG([HERDDPGLoss(*make_actor_critic(3, 2, 2, hidden_sizes=(8,))[:2])
+        ...                      for _ in range(2)])
+        >>> explore = StackedHERExploration(
+        ...     stack, [torch.Generator().manual_seed(s) for s in (0, 1)])
+        >>> td = explore(TensorDict(action=torch.zeros(4, 2), batch_size=[4]))
+        >>> td["action"].shape, bool(td["action"].abs().le(1).all())
+        (torch.Size([4, 2]), True)
+    """
+
+    def __init__(
+        self,
+        stack: StackedDDPG,
+        generators: Sequence[torch.Generator],
+        *,
+        noise_std: float = 0.2,
+        random_eps: float = 0.3,
+        action_key: NestedKey = "action",
+    ):
+        super().__init__()
+        generators = list(generators)
+        if len(generators) != stack.seeds or not all(
+            isinstance(g, torch.Generator) for g in generators
+        ):
+            raise ValueError(
+                f"generators must be {stack.seeds} torch.Generator (one per seed), got {generators!r}."
+            )
+        if len({id(g) for g in generators}) != len(generators):
+            raise ValueError("each seed needs a generator of its own; one appears twice.")
+        if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or noise_std < 0:
+            raise ValueError(f"noise_std must be a non-negative number, got {noise_std!r}.")
+        self.generators = generators
+        self.noise_std = float(noise_std)
+        self.random_eps = check_unit("random_eps", random_eps)
+        self.action_key = action_key
+        self.in_keys = [action_key]
+        self.out_keys = [action_key]
+        self.action_loc, self.action_scale = stack.action_loc, stack.action_scale
+
+    def _blocks(self, rows: int) -> int:
+        if rows % len(self.generators):
+            raise ValueError(
+                f"a batch of {rows} envs does not split into {len(self.generators)} seeds' "
+                "equal blocks."
+            )
+        return rows // len(self.generators)
+
+    def uniform(self, rows: int) -> torch.Tensor:
+        """``rows`` uniformly random actions (seed-major blocks), from each seed's generator."""
+        per_seed = self._blocks(rows)
+        draws = [torch.rand(per_seed, *self.action_loc.shape, generator=g) for g in self.generators]
+        low = self.action_loc - self.action_scale
+        return low + 2 * self.action_scale * torch.cat(draws)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return tensordict
+        action = tensordict.get(self.action_key)
+        per_seed = self._blocks(action.shape[:-1].numel())
+        shape = (per_seed, action.shape[-1])
+        noise, uniform, coin = [], [], []
+        for generator in self.generators:
+            noise.append(torch.randn(shape, generator=generator))
+            uniform.append(torch.rand(shape, generator=generator))
+            coin.append(torch.rand(shape[:-1], generator=generator))
+        low, high = self.action_loc - self.action_scale, self.action_loc + self.action_scale
+
+        def batch_shaped(draws: list) -> torch.Tensor:
+            return torch.cat(draws).to(action.device).reshape(*action.shape[:-1], -1)
+
+        noisy = action + self.noise_std * self.action_scale * batch_shaped(noise)
+        noisy = torch.clamp(noisy, low, high)
+        random_action = low + 2 * self.action_scale * batch_shaped(uniform)
+        take_random = batch_shaped(coin) < self.random_eps
+        tensordict.set(self.action_key, torch.where(take_random, random_action, noisy))
+        return tensordict
