@@ -558,7 +558,6 @@ def train(cfg: Config) -> Path:
     buffer, sampler = make_buffer(cfg, sample_keys=loss_module.in_keys)  # what updates read
     proposal = make_goal_proposal(cfg, nets, train_env, eval_env) if cfg.method != "her" else None
     pool = proposal.proposer.pool if cfg.method == "hgg" else None
-    oracle = proposal.proposer.oracle if cfg.method == "curriculum" else None
     training = make_training_cycle(cfg, train_env, nets, exploration, buffer, optimizer_step)
     evaluator = make_evaluator(cfg, eval_env, nets.actor, horizon=training.horizon)
 
@@ -596,39 +595,11 @@ def train(cfg: Config) -> Path:
             started = time.perf_counter()
             result = training.run()
             check_finite(result, cycle_index, saved_at=counters["cycle_index"])
-            episodes = result["episodes"]
-            # Episodes that end early are padded to the horizon: count their own steps.
-            lengths = episode_lengths(episodes)
-            env_steps += int(lengths.sum())
-
+            env_steps += int(episode_lengths(result["episodes"]).sum())
             # Log the exploration: goals explored toward and success on the targets
-            first = episodes[:, 0]
-            targets = first.get("target_goal", first["desired_goal"])
-            goals = first["desired_goal"]
-            last = episodes["next", "achieved_goal"][torch.arange(len(lengths)), lengths - 1]
-            reached = success_fn(last, targets)
-            row = {
-                "epoch": cycle_index // cfg.cycles,
-                "cycle": cycle_index,
-                "episode": (cycle_index + 1) * cfg.episodes,
-                "env_steps": env_steps,
-                "train_success": reached.float().mean().item(),
-                "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
-                "loss_actor": result["loss_actor"].item(),
-                "loss_value": result["loss_value"].item(),
-                "pool_size": len(pool) if pool is not None else 0,
-                # Theorem 1's D(T_explore, T*): the cycle's exploration tasks against its targets.
-                "task_set_distance": task_set_distance(
-                    first["achieved_goal"], goals, first["achieved_goal"], targets, c=cfg.hgg_c
-                ),
-                "oracle_env_steps": oracle.env_steps if oracle is not None else 0,
-                "oracle_time_s": oracle.seconds if oracle is not None else 0.0,
-                # How many candidates the curriculum found of intermediate difficulty
-                # (none: it explored toward the targets).
-                "curriculum_accepted": (
-                    proposal.proposer.last_proposal["accepted"] if oracle is not None else 0
-                ),
-            }
+            row, goals, targets = exploration_row(
+                cfg, cycle_index, result, env_steps, success_fn, pool=pool, proposal=proposal
+            )
 
             # Evaluate (in place, or in the worker while the next cycle trains) and checkpoint
             # (with the row its evaluation has not returned yet: the run does not wait).
@@ -655,6 +626,46 @@ def train(cfg: Config) -> Path:
         plot_curves([out], out / "success.png", title=f"{cfg.task}-{cfg.distribution}")
         plot_goals(out, out / "goals.png")
     return out
+
+
+def exploration_row(cfg, cycle_index: int, result, env_steps: int, success_fn, *, pool, proposal):
+    """A cycle's progress row but for its test and timing columns, and its goals and targets.
+
+    ``result`` is a cycle's result (``episodes``, ``loss_actor``, ``loss_value``);
+    ``pool`` and ``proposal`` the run's HGG pool and goal-proposal transform (or None).
+    """
+    episodes = result["episodes"]
+    # Episodes that end early are padded to the horizon: their last step is their own.
+    lengths = episode_lengths(episodes)
+    first = episodes[:, 0]
+    targets = first.get("target_goal", first["desired_goal"])
+    goals = first["desired_goal"]
+    last = episodes["next", "achieved_goal"][torch.arange(len(lengths)), lengths - 1]
+    reached = success_fn(last, targets)
+    oracle = proposal.proposer.oracle if cfg.method == "curriculum" else None
+    row = {
+        "epoch": cycle_index // cfg.cycles,
+        "cycle": cycle_index,
+        "episode": (cycle_index + 1) * cfg.episodes,
+        "env_steps": env_steps,
+        "train_success": reached.float().mean().item(),
+        "goal_distance": (goals - targets).norm(dim=-1).mean().item(),
+        "loss_actor": result["loss_actor"].item(),
+        "loss_value": result["loss_value"].item(),
+        "pool_size": len(pool) if pool is not None else 0,
+        # Theorem 1's D(T_explore, T*): the cycle's exploration tasks against its targets.
+        "task_set_distance": task_set_distance(
+            first["achieved_goal"], goals, first["achieved_goal"], targets, c=cfg.hgg_c
+        ),
+        "oracle_env_steps": oracle.env_steps if oracle is not None else 0,
+        "oracle_time_s": oracle.seconds if oracle is not None else 0.0,
+        # How many candidates the curriculum found of intermediate difficulty
+        # (none: it explored toward the targets).
+        "curriculum_accepted": (
+            proposal.proposer.last_proposal["accepted"] if oracle is not None else 0
+        ),
+    }
+    return row, goals, targets
 
 
 def check_finite(result, cycle_index: int, *, saved_at: int) -> None:
