@@ -288,3 +288,24 @@ def test_stacked_proposers_refuse_what_would_share_state():
         StackedProposers([one, shared])
     with pytest.raises(ValueError, match="propose"):
         StackedProposers([one, object()])
+
+
+def test_a_stack_resumes_exactly_from_its_seeds_own_states():
+    """Each seed's checkpoint holds its slice alone; the slices rebuild the stack exactly."""
+    stack = StackedDDPG([seed_loss(s)[1] for s in range(3)])
+    generator = torch.Generator().manual_seed(4)
+    for _ in range(2):
+        batch = transitions(3, 8, generator)
+        stack.update_normalizers(batch)
+        stack.update(batch)
+    per_seed = stack.seed_state_dicts()
+    weight = per_seed[1]["layers"]["critic"][0][0]
+    assert weight.untyped_storage().nbytes() == weight.numel() * weight.element_size()
+    rest = [transitions(3, 8, generator) for _ in range(2)]
+    expected = [stack.update(batch)["loss_actor"] for batch in rest]
+    resumed = StackedDDPG([seed_loss(s + 20)[1] for s in range(3)])
+    resumed.load_seed_state_dicts(per_seed)
+    got = [resumed.update(batch)["loss_actor"] for batch in rest]
+    assert all(torch.equal(a, b) for a, b in zip(got, expected, strict=True))
+    with pytest.raises(ValueError, match="expected 3 seeds' states, got 2"):
+        resumed.load_seed_state_dicts(per_seed[:2])

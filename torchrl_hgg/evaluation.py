@@ -72,6 +72,57 @@ def evaluate(
         >>> evaluate(make_point_env(num_envs=4, seed=0), steer, horizon=20)
         (1.0, 0.0)
     """
+    success, distance = _final_scores(
+        eval_env, actor, horizon, success_key, achieved_goal_key, desired_goal_key, done_key
+    )
+    return success.mean().item(), distance.mean().item()
+
+
+def evaluate_seeds(
+    eval_env: EnvBase,
+    actor: TensorDictModuleBase,
+    horizon: int,
+    seeds: int,
+    *,
+    success_key: NestedKey = "is_success",
+    achieved_goal_key: NestedKey = "achieved_goal",
+    desired_goal_key: NestedKey = "desired_goal",
+    done_key: NestedKey = "done",
+) -> tuple[list[float], list[float]]:
+    """:func:`evaluate` of S stacked seeds in one rollout: each seed's success rate and distance.
+
+    ``eval_env`` holds the seeds' test envs seed-major (``seeds`` equal blocks)
+    and ``actor`` acts for all of them (e.g.
+    :meth:`StackedDDPG.actor_module <torchrl_hgg.stacking.StackedDDPG.actor_module>`);
+    seed ``s``'s figures are those of its own block, scored as :func:`evaluate`
+    scores them.
+
+    Examples:
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl_hgg.testing import make_point_env
+        >>> steer = TensorDictModule(lambda obs, goal: ((goal - obs) / 0.1).clamp(-1, 1),
+        ...                          in_keys=["observation", "desired_goal"], out_keys=["action"])
+        >>> evaluate_seeds(make_point_env(num_envs=4, seed=0), steer, horizon=20, seeds=2)
+        ([1.0, 1.0], [0.0, 0.0])
+    """
+    seeds = check_positive_int("seeds", seeds)
+    success, distance = _final_scores(
+        eval_env, actor, horizon, success_key, achieved_goal_key, desired_goal_key, done_key
+    )
+    if success.numel() % seeds:
+        raise ValueError(
+            f"{success.numel()} test envs do not split into {seeds} seeds' equal blocks."
+        )
+    return (
+        success.reshape(seeds, -1).mean(-1).tolist(),
+        distance.reshape(seeds, -1).mean(-1).tolist(),
+    )
+
+
+def _final_scores(
+    eval_env, actor, horizon, success_key, achieved_goal_key, desired_goal_key, done_key
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each test episode's success flag and final goal distance, in env order."""
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         rollout = eval_env.rollout(horizon, actor, break_when_any_done=False)
     rollout = rollout.reshape(-1, rollout.shape[-1])  # one env has no batch dimension
@@ -81,8 +132,8 @@ def evaluate(
     done[:, -1] = True
     end = done.float().argmax(-1)
     final = rollout[torch.arange(rollout.shape[0]), end]["next"]
-    success = final[success_key].float().mean().item()
-    distance = (final[achieved_goal_key] - final[desired_goal_key]).norm(dim=-1).mean().item()
+    success = final[success_key].float().reshape(-1)
+    distance = (final[achieved_goal_key] - final[desired_goal_key]).norm(dim=-1).reshape(-1)
     return success, distance
 
 

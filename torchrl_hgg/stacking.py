@@ -494,6 +494,84 @@ class StackedDDPG:
         self.actor_optimizer.load_state_dict(state["actor_optimizer"])
         self.critic_optimizer.load_state_dict(state["critic_optimizer"])
 
+    def seed_state_dicts(self) -> list[dict]:
+        """:meth:`state_dict` split by seed: one dict per seed with its own slice of every
+        tensor (copies, so that each saves its seed's numbers alone)."""
+        full = self.state_dict()
+
+        def optimizer_slice(state: dict, seed: int) -> dict:
+            return {
+                "param_groups": state["param_groups"],
+                "state": {
+                    index: {
+                        name: value if name == "step" else value[seed].clone()
+                        for name, value in moments.items()
+                    }
+                    for index, moments in state["state"].items()
+                },
+            }
+
+        return [
+            {
+                "layers": {
+                    name: [(w[seed].clone(), b[seed].clone()) for w, b in layers]
+                    for name, layers in full["layers"].items()
+                },
+                **{
+                    key: {name: value[seed].clone() for name, value in full[key].items()}
+                    for key in ("obs_normalizer", "goal_normalizer")
+                },
+                **{
+                    key: optimizer_slice(full[key], seed)
+                    for key in ("actor_optimizer", "critic_optimizer")
+                },
+            }
+            for seed in range(self.seeds)
+        ]
+
+    def load_seed_state_dicts(self, states: Sequence[dict]) -> None:
+        """Loads one :meth:`seed_state_dicts` entry per seed, in the stack's seed order."""
+        if len(states) != self.seeds:
+            raise ValueError(f"expected {self.seeds} seeds' states, got {len(states)}.")
+
+        def optimizer_stack(key: str) -> dict:
+            first = states[0][key]
+            return {
+                "param_groups": first["param_groups"],
+                "state": {
+                    index: {
+                        name: value
+                        if name == "step"
+                        else torch.stack([s[key]["state"][index][name] for s in states])
+                        for name, value in moments.items()
+                    }
+                    for index, moments in first["state"].items()
+                },
+            }
+
+        self.load_state_dict(
+            {
+                "layers": {
+                    name: [
+                        (
+                            torch.stack([s["layers"][name][i][0] for s in states]),
+                            torch.stack([s["layers"][name][i][1] for s in states]),
+                        )
+                        for i in range(len(layers))
+                    ]
+                    for name, layers in self.layers.items()
+                },
+                **{
+                    key: {
+                        name: torch.stack([s[key][name] for s in states])
+                        for name in StackedNormalizer.STATISTICS
+                    }
+                    for key in ("obs_normalizer", "goal_normalizer")
+                },
+                **{key: optimizer_stack(key) for key in ("actor_optimizer", "critic_optimizer")},
+            }
+        )
+
 
 class _FlatStackedActor(nn.Module):
     """The stacked policy on a flat batch of the S seeds' envs, seed-major."""
