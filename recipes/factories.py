@@ -94,6 +94,9 @@ def memory_estimate(cfg) -> tuple[float, str]:
         + cfg.eval_episodes
         + (cfg.oracle_envs if cfg.method == "curriculum" else 0)
     )
+    # Stacked seeds: every seed has its own envs and replay storage.
+    seeds = len(cfg.seeds) if getattr(cfg, "seeds", None) else 1
+    envs, storage = seeds * envs, seeds * storage
     total = MEGABYTES_BASE + envs * MEGABYTES_PER_ENV + storage
     return total, f"{envs} envs x {MEGABYTES_PER_ENV} MB + replay storage {storage:,.0f} MB"
 
@@ -390,8 +393,8 @@ def make_checkpoint(
 class _ResumableCheckpoint(Checkpoint):
     """Also reads the checkpoints the recipe wrote before :class:`Checkpoint` existed."""
 
-    def load(self, upgrade=None) -> dict:
-        return super().load(upgrade=upgrade or _upgrade_first_format)
+    def load(self, upgrade=None, *, previous: bool = False) -> dict:
+        return super().load(upgrade=upgrade or _upgrade_first_format, previous=previous)
 
 
 def _upgrade_first_format(state: dict) -> dict:

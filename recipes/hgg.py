@@ -11,6 +11,7 @@ evaluated on the target distribution.
     python recipes/hgg.py                              # HGG+EBP on FetchPush-interval
     python recipes/hgg.py method=her prioritization=none seed=3 epochs=2
     python recipes/hgg.py out=runs/a resume=true       # continue a killed run
+    python recipes/hgg.py seeds=[0,1,2,3,4]            # five seeds in one process (recipes/stacked.py)
 
 Writes to ``out``: ``config.yaml``, ``progress.csv`` (one row per cycle),
 ``proposals.csv`` (exploration and target goals of every episode),
@@ -23,6 +24,7 @@ where it is defined and can be overridden as ``key=value``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import sys
@@ -119,6 +121,11 @@ class Config:
     # Seeds torch, numpy, python, the exploration envs and (offset) the test envs. A batch
     # seeds its env i with seed + i, so seeds s and s + 1 share all but one env's task stream.
     seed: int = 0
+    # Stacked seeds (issue #43): train these seeds of this configuration in one process, each
+    # as `seed=s` would train it, with the env steps, policy forwards and updates of all of
+    # them batched (torchrl_hgg/stacked_cycle.py). Each seed writes its own folder: `out`
+    # with its seed (the default names it), or out/s<seed>. None: the single run of `seed`.
+    seeds: Optional[list[int]] = None  # noqa: UP045
     eval_episodes: int = 100  # test episodes on the targets after every cycle (success at the end)
 
     # --- protocol: epochs x cycles x K episodes (appendix C.1) ---
@@ -442,45 +449,87 @@ def check_config(cfg: Config) -> None:
             f"this run needs about {needed:,.0f} MB ({made_of}) and the machine has "
             f"{available:,.0f} MB available: lower episodes, eval_episodes or buffer_size."
         )
+    if cfg.seeds is not None:
+        check_stack(cfg)
+    elif cfg.resume:
+        check_resume(cfg)
+
+
+def check_stack(cfg: Config) -> None:
+    """A stack's own settings, and each seed's folder (and checkpoint, when resuming)."""
+    seeds = list(cfg.seeds)
+    if not seeds or len(set(seeds)) != len(seeds) or any(seed < 0 for seed in seeds):
+        raise ValueError(f"seeds must be distinct seeds >= 0, at least one; got {seeds}.")
+    if cfg.method == "curriculum":
+        raise ValueError(
+            "method='curriculum' cannot be stacked (its oracle rolls out each seed's policy on "
+            "envs of its own): run its seeds one by one, seed=s."
+        )
+    # A stack evaluates in place: its S test rollouts are one batched rollout already.
+    cfg.background_eval = False
+    outs = [Path(c.out) for c in seed_configs(cfg)]
+    if len(set(outs)) != len(outs):
+        raise ValueError(f"the seeds' folders must differ, got {[str(o) for o in outs]}.")
     if cfg.resume:
-        if not Checkpoint(Path(cfg.out) / "checkpoint.pt").exists():
-            raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
-        saved = yaml.safe_load((Path(cfg.out) / "config.yaml").read_text())
-        # Runs saved before these keys existed rolled out all K at once, fed by rollouts.
-        ran_with = {
-            "rollout_batch": saved.get("episodes"),
-            "normalizer_data": "rollout",
-            "schedule": "cycle",
-            "normalizer_next_observation": False,
-            "goal_noise_empty_pool": False,
-            "distance": "euclidean",
-            "env_kwargs": {},
-            "horizon": None,
-            "reward_range": None,
-            "goal_noise_dims": None,
-            "energy_height_index": None,
-            "goal_terminates": False,
-            "distance_placement": "goal_term",
-            "graph_spacing": 0.025,
-            "graph_stencil": 2,
-            "curriculum_alpha": 0.1,
-            "curriculum_candidates": 100,
-            "oracle_estimator": "shared",
-            "oracle_samples": 100,
-            "oracle_rollouts": 1000,
-            "oracle_envs": 100,
-            **saved,
-        }
-        changed = [
-            f"{key}: {ran_with[key]!r} -> {getattr(cfg, key)!r}"
-            for key in RESUME_FIXED
-            if key in ran_with and ran_with[key] != getattr(cfg, key)
-        ]
-        if changed:
-            raise ValueError(
-                "resume=true continues the run in place; these settings differ from the "
-                f"checkpoint's: {'; '.join(changed)}."
-            )
+        for seed_cfg in seed_configs(cfg):
+            check_resume(seed_cfg)
+
+
+def seed_configs(cfg: Config) -> list[Config]:
+    """Each stacked seed's config: the stack's with its own ``seed``, and its own ``out``
+    (``out`` resolved with that seed, or ``out/s<seed>`` where ``out`` does not name it)."""
+    configs = []
+    for seed in cfg.seeds:
+        seed_cfg, other = copy.deepcopy(cfg), copy.deepcopy(cfg)
+        seed_cfg.seed, other.seed = seed, seed + 1
+        if seed_cfg.out == other.out:  # out does not name the seed
+            seed_cfg.out = str(Path(cfg.out) / f"s{seed}")
+        configs.append(seed_cfg)
+    return configs
+
+
+def check_resume(cfg: Config) -> None:
+    """A run resumed in ``cfg.out``: its checkpoint is there, and it keeps every setting that
+    shapes what is learnt."""
+    if not Checkpoint(Path(cfg.out) / "checkpoint.pt").exists():
+        raise ValueError(f"resume=true but there is no checkpoint in {cfg.out!r}.")
+    saved = yaml.safe_load((Path(cfg.out) / "config.yaml").read_text())
+    # Runs saved before these keys existed rolled out all K at once, fed by rollouts.
+    ran_with = {
+        "rollout_batch": saved.get("episodes"),
+        "normalizer_data": "rollout",
+        "schedule": "cycle",
+        "normalizer_next_observation": False,
+        "goal_noise_empty_pool": False,
+        "distance": "euclidean",
+        "env_kwargs": {},
+        "horizon": None,
+        "reward_range": None,
+        "goal_noise_dims": None,
+        "energy_height_index": None,
+        "goal_terminates": False,
+        "distance_placement": "goal_term",
+        "graph_spacing": 0.025,
+        "graph_stencil": 2,
+        "curriculum_alpha": 0.1,
+        "curriculum_candidates": 100,
+        "oracle_estimator": "shared",
+        "oracle_samples": 100,
+        "oracle_rollouts": 1000,
+        "oracle_envs": 100,
+        "seeds": None,
+        **saved,
+    }
+    changed = [
+        f"{key}: {ran_with[key]!r} -> {getattr(cfg, key)!r}"
+        for key in RESUME_FIXED
+        if key in ran_with and ran_with[key] != getattr(cfg, key)
+    ]
+    if changed:
+        raise ValueError(
+            "resume=true continues the run in place; these settings differ from the "
+            f"checkpoint's: {'; '.join(changed)}."
+        )
 
 
 # What a resumed run may change: its budget, its I/O and how it computes (threads, device,
@@ -702,11 +751,16 @@ def main(cfg: Config) -> None:
         print(f"hgg.py: error: {error}", file=sys.stderr)
         sys.exit(2)
     try:
-        out = train(cfg)
+        if cfg.seeds is not None:
+            from recipes.stacked import train_stack  # it builds on this module
+
+            outs = train_stack(cfg)
+        else:
+            outs = [train(cfg)]
     except FloatingPointError as error:
         print(f"hgg.py: error: {error}", file=sys.stderr)
         sys.exit(3)
-    print(f"results in {out}")
+    print(f"results in {', '.join(map(str, outs))}")
 
 
 def cli() -> None:

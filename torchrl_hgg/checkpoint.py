@@ -135,7 +135,7 @@ class Checkpoint:
             os.replace(self.path, self.previous_path)
         os.replace(tmp, self.path)
 
-    def load(self, upgrade: Callable[[dict], dict] | None = None) -> dict:
+    def load(self, upgrade: Callable[[dict], dict] | None = None, *, previous: bool = False) -> dict:
         """Restores every component and returns the counters.
 
         Args:
@@ -144,15 +144,21 @@ class Checkpoint:
                 ``weights_only=False``: it may hold numpy arrays) into this
                 format. Without it such a checkpoint raises a ``ValueError``
                 that says so.
+
+        Keyword Args:
+            previous (bool, optional): load the checkpoint before the newest
+                (:attr:`previous_path`), e.g. to match the other files of a set
+                saved together, of which a run killed while saving renamed only
+                some. Defaults to ``False``.
         """
+        path = self.previous_path if previous else self.path
         try:
-            state = self._read(self.path, upgrade)
+            state = self._read(path, upgrade)
         except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as error:
-            if not self.previous_path.exists():
+            if previous or not self.previous_path.exists():
                 raise ValueError(
-                    f"{self.path} is not a readable checkpoint ({type(error).__name__}: "
-                    f"{error}); no earlier checkpoint ({self.previous_path.name}) is there to "
-                    "resume from instead."
+                    f"{path} is not a readable checkpoint ({type(error).__name__}: "
+                    f"{error}); no earlier checkpoint is there to resume from instead."
                 ) from error
             warnings.warn(
                 f"{self.path} is not a readable checkpoint ({type(error).__name__}); resuming "
