@@ -156,6 +156,60 @@ def plan_runs(root: Path, methods, seeds, grid: dict[str, list[str]], overrides:
     return queue
 
 
+def _seed_and_out(command: list[str]) -> tuple[int, str]:
+    values = _values(command)
+    return int(values["seed"]), values["out"]
+
+
+def stack_runs(queue, size: int):
+    """The queue with the runs that differ only in their seed grouped into stacks of up to
+    ``size`` seeds, each one command (``seeds=[...]``, ``out=<dir>-s${seed}``).
+
+    A run with a checkpoint resumes as it ran: in the stack its ``config.yaml``
+    records (``seeds``), or alone. With ``size=1`` the queue is returned as it is.
+    """
+    if size == 1:
+        return list(queue)
+    groups: dict[tuple, list] = {}
+    for run_dir, command in queue:
+        shared = tuple(c for c in command if not c.startswith(("seed=", "out=")))
+        groups.setdefault(shared, []).append((run_dir, command))
+    stacked = []
+    for shared, runs in groups.items():
+        by_seed = {_seed_and_out(command)[0]: (run_dir, command) for run_dir, command in runs}
+        fresh = []
+        for seed, (run_dir, command) in by_seed.items():
+            if not Checkpoint(run_dir / "checkpoint.pt").exists():
+                fresh.append(seed)
+                continue
+            ran_in = read_yaml(run_dir / "config.yaml").get("seeds")
+            if ran_in is None:
+                stacked.append((run_dir, command))  # a single run resumes alone
+            elif seed == ran_in[0]:
+                if missing := [s for s in ran_in if s not in by_seed]:
+                    raise ValueError(
+                        f"{run_dir} resumes in the stack of seeds {ran_in} it ran in, but "
+                        f"seeds {missing} are not in this sweep's unfinished runs: sweep them "
+                        "all (--seeds), or let the stack finish first."
+                    )
+                stacked.append(_stack_job(shared, [by_seed[s][0] for s in ran_in], ran_in))
+        for start in range(0, len(fresh), size):
+            seeds = fresh[start : start + size]
+            stacked.append(_stack_job(shared, [by_seed[s][0] for s in seeds], seeds))
+    return stacked
+
+
+def _stack_job(shared: tuple, run_dirs: list[Path], seeds: list[int]):
+    """One stack's queue entry: its first seed's folder (its log, its checkpoint's witness)
+    and the recipe command that writes every seed's folder."""
+    suffix = f"-s{seeds[0]}"
+    if not run_dirs[0].name.endswith(suffix):
+        raise ValueError(f"{run_dirs[0]} is not named <run>-s<seed> as the sweep names runs.")
+    pattern = run_dirs[0].parent / (run_dirs[0].name[: -len(suffix)] + "-s${seed}")
+    command = [*shared, f"seeds=[{','.join(map(str, seeds))}]", f"out={pattern}"]
+    return run_dirs[0], command
+
+
 def budget_cycles(run_dir: Path) -> int | None:
     """The cycles the run's own ``config.yaml`` asks for (``None`` without one)."""
     path = run_dir / "config.yaml"
@@ -272,12 +326,35 @@ def _values(command: list[str]) -> dict[str, str]:
     return dict(o.split("=", 1) for o in command[2:] if "=" in o)
 
 
+def stack_size(command: list[str]) -> int:
+    """How many seeds a command trains: its ``seeds=[...]``, else one."""
+    seeds = _values(command).get("seeds")
+    return 1 if seeds is None else len(seeds.strip("[]").split(","))
+
+
+# A stacked seed's share of its stack's cycle against a single run's cycle: measured by
+# benchmarks/runs_per_hour.py (benchmarks/results.json), else 1 (a stack priced as its
+# seeds run alone: a deadline then errs on the safe side).
+STACKED_SEED_COST = 1.0
+
+
+def stacked_seed_cost(size: int) -> float:
+    try:
+        measured = _measured()["runs_per_hour"]["stacked_seed_cost"]
+        return float(measured[str(size)])
+    except (KeyError, TypeError, ValueError):
+        return STACKED_SEED_COST
+
+
 def core_hours(command: list[str], done_cycles: int = 0) -> float:
-    """Core-hours of the cycles a run has still to go (``done_cycles`` are in its progress)."""
+    """Core-hours of the cycles a run (or a stack of runs) has still to go (``done_cycles``
+    are in its progress)."""
     values = _values(command)
     episodes = int(values.get("episodes", 50))
     per_cycle = seconds_per_cycle(values.get("task", "FetchPush")) * episodes / 50
     per_cycle += oracle_seconds_per_cycle(values)
+    if (size := stack_size(command)) > 1:
+        per_cycle *= size * stacked_seed_cost(size)
     cycles = int(values.get("epochs", 20)) * int(values.get("cycles", 20)) - done_cycles
     return max(cycles, 0) * per_cycle * int(values.get("threads", 1)) / 3600
 
@@ -388,6 +465,18 @@ def seconds_to_go(run_dir: Path, command: list[str]) -> float:
     done, total = resumed_cycles(run_dir), expected_cycles(command[2:])
     cpu = this_cpu()
     own = _update_cycle_times(_rows(run_dir)) if run_cpu(run_dir) == cpu else []
+    if (size := stack_size(command)) > 1:
+        # A stack's first seed logs the stack's cycle times; before it has any, its seeds
+        # cost what they would alone, times the stacked share.
+        if own:
+            seconds = (total - done) * _median(own)
+        else:
+            seed = _values(command)["seeds"].strip("[]").split(",")[0]
+            single = [c for c in command if not c.startswith(("seeds=", "out="))]
+            single += [f"seed={seed}", f"out={run_dir}"]
+            alone = seconds_to_go(run_dir, single) / MARGIN - STARTUP_SECONDS
+            seconds = alone * size * stacked_seed_cost(size)
+        return (STARTUP_SECONDS + seconds) * MARGIN if total > done else 0.0
     if (sibling := alike_sibling(run_dir, command, cpu)) is not None or (
         not own and (sibling := alike_sibling(run_dir, command, cpu, METHOD_COST_KEYS))
     ):
@@ -593,6 +682,14 @@ def main(argv=None):
     )
     parser.add_argument("--parallel", type=int, default=2, help="local engine: runs at a time")
     parser.add_argument(
+        "--stack",
+        type=int,
+        default=1,
+        metavar="S",
+        help="train up to S seeds of a method and setting in one process (recipes/stacked.py); "
+        "a run, or a stack, counts as one of --parallel",
+    )
+    parser.add_argument(
         "--engine",
         choices=("local", "ray"),
         default="local",
@@ -618,6 +715,8 @@ def main(argv=None):
         parser.error(f"--parallel must be >= 1, got {args.parallel}")
     if args.retries < 0:
         parser.error(f"--retries must be >= 0, got {args.retries}")
+    if args.stack < 1:
+        parser.error(f"--stack must be >= 1, got {args.stack}")
     engine = "ray" if args.address else args.engine
     deadline = _time_option(parser, "--deadline", args.deadline, engine, args.dry_run)
     stop_at = _time_option(parser, "--stop-at", args.stop_at, engine, args.dry_run)
@@ -631,10 +730,16 @@ def main(argv=None):
     if shared and not any(o.startswith("background_eval=") for o in args.overrides):
         args.overrides.append("background_eval=false")
 
-    queue = plan_runs(args.root, args.methods, args.seeds, grid, args.overrides)
+    runs = plan_runs(args.root, args.methods, args.seeds, grid, args.overrides)
+    try:
+        queue = stack_runs(runs, args.stack)
+    except ValueError as error:
+        parser.error(str(error))
     hours = sum(core_hours(command, resumed_cycles(run_dir)) for run_dir, command in queue)
+    stacks = f" in {len(queue)} stacks" if args.stack > 1 else ""
     print(
-        f"{len(queue)} runs to go, about {hours:.1f} core-hours{_at_this_machines_pace(queue)}",
+        f"{len(runs)} runs to go{stacks}, about {hours:.1f} core-hours"
+        f"{_at_this_machines_pace(queue)}",
         flush=True,
     )
     if args.dry_run:

@@ -467,3 +467,61 @@ def test_ray_engine_runs_a_tiny_grid_and_resumes_a_killed_run(tmp_path, monkeypa
     assert len(attempts) == 2 and attempts[1].endswith("resume=true")
     with open(killed / "progress.csv") as f:
         assert [row["cycle"] for row in csv.DictReader(f)] == ["0", "1", "2"]
+
+
+STACK_TINY = [
+    "epochs=1", "cycles=2", "episodes=2", "eval_episodes=2", "warmup_steps=50",
+    "updates_per_episode=1", "batch_size=8", "hidden_size=8", "plots=false",
+]  # fmt: skip
+
+
+def test_stacks_group_a_settings_seeds_and_write_each_seeds_run(tmp_path, capsys):
+    """--stack 2 over seeds 0-2 and two values: four stacks ([0, 1] and [2] per value), each
+    seed's folder named as a single run's; the sweep's figure reads them."""
+    args = ["--root", str(tmp_path), "--methods", "her", "--seeds", "0", "1", "2",
+            "--grid", "hgg_c=0,5", "--stack", "2"]  # fmt: skip
+    sweep.main([*args, "--dry-run", "--", *STACK_TINY])
+    printed = capsys.readouterr().out
+    assert "6 runs to go in 4 stacks" in printed
+    assert printed.count("seeds=[0,1]") == 2 and printed.count("seeds=[2]") == 2
+    sweep.main([*args, "--", *STACK_TINY])
+    for value in ("0", "5"):
+        for seed in (0, 1, 2):
+            run_dir = tmp_path / f"her-hgg_c-{value}-s{seed}"
+            saved = yaml.safe_load((run_dir / "config.yaml").read_text())
+            assert saved["seed"] == seed and saved["seeds"] == ([2] if seed == 2 else [0, 1])
+            assert len(list(csv.DictReader(open(run_dir / "progress.csv")))) == 2
+    assert (tmp_path / "success.png").exists()
+    # Done: the same command plans nothing.
+    sweep.main([*args, "--dry-run", "--", *STACK_TINY])
+    assert "0 runs to go" in capsys.readouterr().out
+
+
+def test_a_checkpointed_run_resumes_in_the_stack_it_ran_in(tmp_path):
+    """Seeds 0 and 2 ran as a stack and were cut; seed 1 is new: [0, 2] resumes as it was,
+    seed 1 starts a stack of its own."""
+    for seed in (0, 2):
+        run_dir = tmp_path / f"her-s{seed}"
+        run_dir.mkdir()
+        (run_dir / "config.yaml").write_text(yaml.safe_dump({"seed": seed, "seeds": [0, 2]}))
+        (run_dir / "checkpoint.pt").write_bytes(b"")
+    queue = sweep.plan_runs(tmp_path, ["her"], [0, 1, 2], {}, ["epochs=1", "cycles=2"])
+    stacks = sweep.stack_runs(queue, 3)
+    seeds = sorted(sweep._values(command)["seeds"] for _, command in stacks)
+    assert seeds == ["[0,2]", "[1]"]
+    (tmp_path / "her-s2" / "checkpoint.pt").unlink()
+    (tmp_path / "her-s2" / "config.yaml").unlink()
+    queue = sweep.plan_runs(tmp_path, ["her"], [0, 1], {}, ["epochs=1", "cycles=2"])
+    with pytest.raises(ValueError, match=r"seeds \[2\] are not in this sweep's unfinished runs"):
+        sweep.stack_runs(queue, 3)
+
+
+def test_a_stack_is_priced_as_its_seeds_times_the_stacked_share(tmp_path, monkeypatch):
+    single = sweep.plan_runs(tmp_path, ["her"], [0], {}, ["epochs=1", "cycles=4"])
+    ((_, stack_command),) = sweep.stack_runs(
+        sweep.plan_runs(tmp_path, ["her"], [0, 1, 2], {}, ["epochs=1", "cycles=4"]), 3
+    )
+    monkeypatch.setattr(sweep, "stacked_seed_cost", lambda size: 0.5)
+    assert sweep.core_hours(stack_command) == pytest.approx(
+        3 * 0.5 * sweep.core_hours(single[0][1])
+    )
