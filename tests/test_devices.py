@@ -47,3 +47,28 @@ def test_every_loss_path_stays_on_the_networks_device(path, reward_range):
         out = getattr(loss, path)(transitions().to(META))
     assert out["loss_value"].device == META and out["loss_actor"].device == META
     assert all(p.grad is None or p.grad.device == META for p in loss.parameters())
+
+
+def test_stacked_agents_stay_on_their_device():
+    """Stacked seeds (issue #43): the policy forward, the critic, the target update and the
+    normaliser statistics compute on the networks' device, with no CPU tensor mixed in."""
+    from torchrl_hgg.stacking import StackedDDPG, StackedHERExploration
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        losses = [
+            HERDDPGLoss(*make_actor_critic(3, 2, 2, hidden_sizes=(8,), device=META)[:2])
+            for _ in range(2)
+        ]
+        stack = StackedDDPG(losses)
+    observation, goal = torch.randn(2, 4, 3).to(META), torch.randn(2, 4, 2).to(META)
+    action = stack.act(observation, goal)
+    assert action.device == META and stack.value(observation, goal, action).device == META
+    stack.update_target()
+    stack.update_normalizers(
+        TensorDict(observation=observation, desired_goal=goal, batch_size=[2, 4])
+    )
+    assert stack.obs_normalizer.mean.device == META
+    explore = StackedHERExploration(stack, [torch.Generator(), torch.Generator()])
+    td = explore(TensorDict(action=action.reshape(8, 2), batch_size=[8]))
+    assert td["action"].device == META

@@ -135,7 +135,9 @@ class Checkpoint:
             os.replace(self.path, self.previous_path)
         os.replace(tmp, self.path)
 
-    def load(self, upgrade: Callable[[dict], dict] | None = None, *, previous: bool = False) -> dict:
+    def load(
+        self, upgrade: Callable[[dict], dict] | None = None, *, previous: bool = False
+    ) -> dict:
         """Restores every component and returns the counters.
 
         Args:

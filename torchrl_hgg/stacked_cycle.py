@@ -328,7 +328,8 @@ class StackedTrainingCycle:
                 state.pop("_step", None)
                 # Views are enough: every step writes new tensors, and stack copies.
                 steps.append(state[rows])
-                ended = state.get(("next", "done"))[rows].reshape(seeds, -1).any(-1) & running
+                done = state.get(("next", "done"))[rows].reshape(seeds, -1).any(-1)
+                ended = done.cpu() & running
                 lengths[ended] = step + 1
                 running &= ~ended
                 state = env.step_mdp(state)

@@ -51,6 +51,13 @@ def _linear_layers(mlp: nn.Module, name: str) -> list[nn.Linear]:
     return linear
 
 
+def _equal(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Equal values; on PyTorch's ``meta`` device, which holds none, equal shapes."""
+    if a.device.type == "meta":
+        return a.shape == b.shape
+    return torch.equal(a, b)
+
+
 def _stacked_mlp(x: torch.Tensor, layers: Sequence[tuple[torch.Tensor, torch.Tensor]]):
     """A ReLU MLP per seed: ``x`` is ``[S, N, in]``, each layer ``(weight [S, out, in], bias [S, out])``."""
     last = len(layers) - 1
@@ -281,10 +288,7 @@ class StackedDDPG:
                     )
         loc, scale = nets[0].actor.action_loc, nets[0].actor.action_scale
         for index, net in enumerate(nets):
-            if not (
-                torch.equal(net.actor.action_loc, loc)
-                and torch.equal(net.actor.action_scale, scale)
-            ):
+            if not (_equal(net.actor.action_loc, loc) and _equal(net.actor.action_scale, scale)):
                 raise ValueError(
                     f"losses[{index}] has action bounds loc={net.actor.action_loc.tolist()}, "
                     f"scale={net.actor.action_scale.tolist()}; losses[0] has loc={loc.tolist()}, "
