@@ -20,6 +20,7 @@ bit for bit the same whichever seeds run beside it (``docs/design.md``,
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -146,21 +147,25 @@ def load_stack(checkpoints: list[Checkpoint], slices: _StackSlices) -> list[dict
     return counters
 
 
-def train_stack(cfg: Config) -> list[Path]:
-    check_config(cfg)
-    configs = seed_configs(cfg)
-    outs = [Path(c.out) for c in configs]
-    for seed_cfg, out in zip(configs, outs, strict=True):
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.yaml").write_text(
-            yaml.safe_dump(OmegaConf.to_container(seed_cfg, resolve=True))
-        )
-        record_machine(out, cfg.resume)
-    torch.set_num_threads(cfg.threads)
-    seeds = [c.seed for c in configs]
-    horizon = run_task_spec(cfg).horizon
-    success_fn = run_success_fn(run_reward_fn(cfg))
+@dataclass
+class StackParts:
+    """What a stack trains with (:func:`make_stack`)."""
 
+    train_env: object
+    eval_env: object
+    losses: list
+    buffers: list
+    proposers: list
+    stack: StackedDDPG
+    exploration: StackedHERExploration
+    training: StackedTrainingCycle
+
+
+def make_stack(cfg, configs) -> StackParts:
+    """The stack's envs, its seeds' parts (:func:`make_seed_parts`), the stacked agents and
+    exploration, and the cycle."""
+    horizon = run_task_spec(cfg).horizon
+    seeds = [c.seed for c in configs]
     # Envs: every seed's exploration envs in one batched env, its block seeded as its
     # single run seeds its envs; the test envs likewise
     train_env = make_run_env(
@@ -191,13 +196,39 @@ def train_stack(cfg: Config) -> list[Path]:
         warmup_steps=cfg.warmup_steps, schedule=cfg.schedule, normalizer_data=cfg.normalizer_data,
         normalize_next_observation=cfg.normalizer_next_observation,
     )  # fmt: skip
+    return StackParts(train_env, eval_env, losses, buffers, proposers, stack, exploration, training)
+
+
+def train_stack(cfg: Config) -> list[Path]:
+    check_config(cfg)
+    configs = seed_configs(cfg)
+    outs = [Path(c.out) for c in configs]
+    for seed_cfg, out in zip(configs, outs, strict=True):
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.yaml").write_text(
+            yaml.safe_dump(OmegaConf.to_container(seed_cfg, resolve=True))
+        )
+        record_machine(out, cfg.resume)
+    torch.set_num_threads(cfg.threads)
+    seeds = [c.seed for c in configs]
+    horizon = run_task_spec(cfg).horizon
+    success_fn = run_success_fn(run_reward_fn(cfg))
+
+    # Envs, each seed's agent, buffer and proposer, the stacked agents and their cycle
+    parts = make_stack(cfg, configs)
+    stack, training, eval_env, proposers = (
+        parts.stack,
+        parts.training,
+        parts.eval_env,
+        parts.proposers,
+    )
     policy = stack.actor_module()
 
     # Run state: each seed's checkpoint in its own folder, with its slice of the stack
     slices = _StackSlices(stack)
     checkpoints = []
     for index, (out, loss, buffer, proposer) in enumerate(
-        zip(outs, losses, buffers, proposers, strict=True)
+        zip(outs, parts.losses, parts.buffers, proposers, strict=True)
     ):
         components = {
             "loss_module": loss,  # the seed's networks as a single run saves them
@@ -205,9 +236,10 @@ def train_stack(cfg: Config) -> list[Path]:
             "buffer": buffer,
             "random": RandomState(),
             "exploration": StateOf(
-                exploration.generators[index].get_state, exploration.generators[index].set_state
+                parts.exploration.generators[index].get_state,
+                parts.exploration.generators[index].set_state,
             ),
-            "train_env": _BlockStates(train_env, index, cfg.rollout_batch),
+            "train_env": _BlockStates(parts.train_env, index, cfg.rollout_batch),
             "eval_env": _BlockStates(eval_env, index, cfg.eval_episodes),
         }
         if proposer is not None:
