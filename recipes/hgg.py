@@ -737,6 +737,11 @@ def check_finite(result, cycle_index: int, *, saved_at: int) -> None:
 
 def log_row(row: dict, bar, logger) -> None:
     bar.set_postfix(success=f"{row['test_success']:.2f}", goal_dist=f"{row['goal_distance']:.3f}")
+    log_scalars(row, logger=logger)
+
+
+def log_scalars(row: dict, *, logger) -> None:
+    """A written row's main columns to the run's TorchRL logger, if it has one."""
     if logger is not None:
         for key in ("test_success", "train_success", "goal_distance", "loss_actor", "loss_value"):
             logger.log_scalar(key, row[key], step=row["episode"])

@@ -19,6 +19,7 @@ bit for bit the same whichever seeds run beside it (``docs/design.md``,
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,7 @@ from recipes.factories import (
     make_agent,
     make_buffer,
     make_hgg_proposer,
+    make_logger,
     seed_everything,
 )
 from recipes.hgg import (
@@ -40,6 +42,7 @@ from recipes.hgg import (
     check_config,
     check_finite,
     exploration_row,
+    log_scalars,
     record_machine,
     seed_configs,
 )
@@ -254,11 +257,16 @@ def train_stack(cfg: Config) -> list[Path]:
     # Logging: each seed's progress.csv and proposals.csv, one bar for the stack
     total_cycles = cfg.epochs * cfg.cycles
     scores = {}
+    loggers = [make_logger(seed_cfg, out) for seed_cfg, out in zip(configs, outs, strict=True)]
     logs = [
         ProgressLog(
-            out, _SeedScores(scores, index), start_cycle=start, elapsed=counters[index]["elapsed"]
-        )
-        for index, out in enumerate(outs)
+            out,
+            _SeedScores(scores, index),
+            start_cycle=start,
+            elapsed=counters[index]["elapsed"],
+            on_row=functools.partial(log_scalars, logger=logger),
+        )  # fmt: skip
+        for index, (out, logger) in enumerate(zip(outs, loggers, strict=True))
     ]
     bar = tqdm(
         range(start, total_cycles), initial=start, total=total_cycles,
@@ -297,6 +305,9 @@ def train_stack(cfg: Config) -> list[Path]:
                 )
             start = cycle_index + 1
     bar.close()
+    for logger in loggers:
+        if logger is not None:  # its last rows may still sit in a writer's buffer
+            logger.close()
 
     if cfg.plots:
         for out in outs:

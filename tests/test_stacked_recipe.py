@@ -84,3 +84,12 @@ def test_a_stack_killed_between_its_seeds_saves_resumes_at_their_common_cycle(tm
         slices.stack.layers["actor"][0][0],
         torch.stack([loss.actor_network.module.mlp[0].weight for loss in losses]).detach(),
     )
+
+
+def test_each_stacked_seed_logs_to_its_own_torchrl_logger(tmp_path):
+    outs = train_stack(
+        config("seeds=[0,1]", "cycles=2", "plots=false", "logger=csv", f"out={tmp_path}")
+    )
+    for out in outs:
+        logged = list((out / "logs").rglob("test_success.csv"))
+        assert len(logged) == 1 and len(logged[0].read_text().splitlines()) == 2, out
