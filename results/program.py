@@ -59,12 +59,15 @@ class Sweep:
     # Longer than a session: under a deadline its runs start anyway and stop at
     # the deadline, checkpointed after every cycle, for the next session to go on with.
     spans_sessions: bool = False
+    # Seeds trained in one process (recipes/stacked.py, issue #43); 1: one run per seed.
+    stack: int = 1
 
     def argv(self, *extra: str) -> list[str]:
         grid = [part for entry in self.grid for part in ("--grid", entry)]
+        stack = ["--stack", str(self.stack)] if self.stack > 1 else []
         return [
             "--parallel", "1", "--root", str(ROOT / self.root), "--methods", *self.methods,
-            "--seeds", *map(str, self.seeds), *grid, *extra,
+            "--seeds", *map(str, self.seeds), *grid, *stack, *extra,
             "--", *self.overrides, *(["checkpoint_every=1"] if self.spans_sessions else []),
             "background_eval=false",
         ]  # fmt: skip
@@ -148,6 +151,10 @@ LANES = {
                "epochs=1", "cycles=80", "checkpoint_every=1")),
         Sweep(42, "results/pointmaze_medium", ("hgg", "her"), (0, 1, 2),
               ("task=PointMaze_Medium-v3", *MAZE), spans_sessions=True),
+        # Issue #43: B.2's ten seeds of the FetchPush-interval headline, in stacks of 5
+        # (about 11 GB each, two of which would not fit beside each other: lane b stacks 4).
+        Sweep(43, "results/fetchpush_interval_10seeds", ("hgg+ebp", "her+ebp"), tuple(range(10)),
+              ("epochs=1", "cycles=40", "checkpoint_every=1"), stack=5, spans_sessions=True),
     ),
     "b": (
         Sweep(14, "results/fetchpush_obstacle", ("hgg+ebp",), (0, 1, 2),
@@ -190,6 +197,12 @@ LANES = {
               ("distance=graph",)),
         Sweep(42, "results/pointmaze_medium_far", ("hgg", "her"), (0, 1, 2),
               ("task=PointMaze_Medium-v3", MEDIUM_FAR, *MAZE), spans_sessions=True),
+        # Issue #43: five stacked seeds against the five single ones of
+        # results/fetchpush_interval_episode (results/stack_equivalence.py).
+        Sweep(43, "results/fetchpush_interval_stacked", ("hgg+ebp",), (0, 1, 2, 3, 4),
+              ("epochs=1", "cycles=40", "checkpoint_every=1"), stack=5),
+        Sweep(43, "results/fetchpush_interval_10seeds", ("hgg", "her"), tuple(range(10)),
+              ("epochs=1", "cycles=40", "checkpoint_every=1"), stack=4, spans_sessions=True),
     ),
 }  # fmt: skip
 
