@@ -73,10 +73,15 @@ def method_label(run_dir: Path, label_keys: tuple[str, ...] = ()) -> str:
     if config.get("prioritization", "none") == "energy":
         label += "+EBP"
     for key in label_keys:
-        if key not in config:
+        if key not in config and key not in KNOWN_BEFORE:
             raise ValueError(f"{run_dir / 'config.yaml'} has no key {key!r}.")
-        label += f" {key}={config[key]}"
+        label += f" {key}={config.get(key, KNOWN_BEFORE.get(key))}"
     return label
+
+
+# Keys whose value in a config made before they existed is known: every run made before
+# stacked seeds (issue #43) was a single run.
+KNOWN_BEFORE = {"seeds": None}
 
 
 def by_label(groups: dict) -> list:
