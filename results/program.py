@@ -201,6 +201,11 @@ LANES = {
         # results/fetchpush_interval_episode (results/stack_equivalence.py).
         Sweep(43, "results/fetchpush_interval_stacked", ("hgg+ebp",), (0, 1, 2, 3, 4),
               ("epochs=1", "cycles=40", "checkpoint_every=1"), stack=5),
+        # Five seeds a side did not settle it (results/README.md, "Stacked seeds"): single
+        # seeds 5-9 of the same configuration, for ten a side against the ten-seed protocol.
+        Sweep(43, "results/fetchpush_interval_episode", ("hgg+ebp",), (5, 6, 7, 8, 9),
+              ("epochs=1", "cycles=40", "schedule=episode", "normalizer_next_observation=true",
+               "goal_noise_empty_pool=true")),
         Sweep(43, "results/fetchpush_interval_10seeds", ("hgg", "her"), tuple(range(10)),
               ("epochs=1", "cycles=40", "checkpoint_every=1"), stack=4, spans_sessions=True),
     ),
