@@ -93,6 +93,26 @@ class NormalizerData(Choice):
     ROLLOUT = "rollout"
 
 
+def set_cycle_settings(
+    cycle, *, episodes, horizon, updates_per_episode, warmup_steps, schedule, normalizer_data,
+    normalize_next_observation,
+) -> None:  # fmt: skip
+    """Checks a training cycle's settings and sets them on ``cycle`` (single or stacked)."""
+    cycle.schedule = Schedule.parse(schedule, "schedule")
+    cycle.normalizer_data = NormalizerData.parse(normalizer_data, "normalizer_data")
+    cycle.episodes = check_positive_int("episodes", episodes)
+    cycle.horizon = check_positive_int("horizon", horizon)
+    cycle.updates_per_episode = check_positive_int("updates_per_episode", updates_per_episode)
+    if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, int) or warmup_steps < 0:
+        raise ValueError(f"warmup_steps must be an integer >= 0, got {warmup_steps!r}.")
+    if not isinstance(normalize_next_observation, bool):
+        raise ValueError(
+            f"normalize_next_observation must be a bool, got {normalize_next_observation!r}."
+        )
+    cycle.warmup_steps = warmup_steps
+    cycle.normalize_next_observation = normalize_next_observation
+
+
 class TrainingCycle:
     """One training cycle of DDPG + HER with goal proposals (HGG, Ren et al., 2019, Alg. 1).
 
@@ -200,22 +220,16 @@ class TrainingCycle:
         desired_goal_key: NestedKey = "desired_goal",
         action_key: NestedKey = "action",
     ):
-        self.schedule = Schedule.parse(schedule, "schedule")
-        self.normalizer_data = NormalizerData.parse(normalizer_data, "normalizer_data")
-        self.episodes = check_positive_int("episodes", episodes)
-        self.horizon = check_positive_int("horizon", horizon)
-        self.updates_per_episode = check_positive_int("updates_per_episode", updates_per_episode)
-        if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, int) or warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be an integer >= 0, got {warmup_steps!r}.")
+        set_cycle_settings(
+            self, episodes=episodes, horizon=horizon, updates_per_episode=updates_per_episode,
+            warmup_steps=warmup_steps, schedule=schedule, normalizer_data=normalizer_data,
+            normalize_next_observation=normalize_next_observation,
+        )  # fmt: skip
         for name in ("update", "update_target", "update_normalizers"):
             if not callable(getattr(optimizer_step, name, None)):
                 raise ValueError(
                     f"optimizer_step must have an {name}() method, got {type(optimizer_step).__name__}."
                 )
-        if not isinstance(normalize_next_observation, bool):
-            raise ValueError(
-                f"normalize_next_observation must be a bool, got {normalize_next_observation!r}."
-            )
         check_terminal_observations(env)
         check_goal_proposals(env)
         batch = env.batch_size.numel() if env.batch_size else 1
@@ -254,8 +268,6 @@ class TrainingCycle:
         self.policy = policy
         self.buffer = buffer
         self.optimizer_step = optimizer_step
-        self.warmup_steps = warmup_steps
-        self.normalize_next_observation = normalize_next_observation
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
         self.action_key = action_key

@@ -23,8 +23,13 @@ from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from torchrl_hgg._validation import check_positive_int
-from torchrl_hgg.cycle import NormalizerData, Schedule, end_at_horizon, first_episodes
+from torchrl_hgg.cycle import (
+    NormalizerData,
+    Schedule,
+    end_at_horizon,
+    first_episodes,
+    set_cycle_settings,
+)
 from torchrl_hgg.env_contract import check_goal_env
 from torchrl_hgg.envs.make import check_terminal_observations, supports_partial_steps
 from torchrl_hgg.episodes import MASK_KEY, _without, pad_episodes
@@ -136,17 +141,11 @@ class StackedTrainingCycle:
         desired_goal_key: NestedKey = "desired_goal",
         action_key: NestedKey = "action",
     ):
-        self.schedule = Schedule.parse(schedule, "schedule")
-        self.normalizer_data = NormalizerData.parse(normalizer_data, "normalizer_data")
-        self.episodes = check_positive_int("episodes", episodes)
-        self.horizon = check_positive_int("horizon", horizon)
-        self.updates_per_episode = check_positive_int("updates_per_episode", updates_per_episode)
-        if isinstance(warmup_steps, bool) or not isinstance(warmup_steps, int) or warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be an integer >= 0, got {warmup_steps!r}.")
-        if not isinstance(normalize_next_observation, bool):
-            raise ValueError(
-                f"normalize_next_observation must be a bool, got {normalize_next_observation!r}."
-            )
+        set_cycle_settings(
+            self, episodes=episodes, horizon=horizon, updates_per_episode=updates_per_episode,
+            warmup_steps=warmup_steps, schedule=schedule, normalizer_data=normalizer_data,
+            normalize_next_observation=normalize_next_observation,
+        )  # fmt: skip
         if not isinstance(stack, StackedDDPG):
             raise ValueError(f"stack must be a StackedDDPG, got {type(stack).__name__}.")
         seeds = stack.seeds
@@ -211,8 +210,6 @@ class StackedTrainingCycle:
             exploration,
         )
         self._warmup_policy = _UniformActions(exploration)
-        self.warmup_steps = warmup_steps
-        self.normalize_next_observation = normalize_next_observation
         self.observation_key = observation_key
         self.desired_goal_key = desired_goal_key
         self.action_key = action_key
